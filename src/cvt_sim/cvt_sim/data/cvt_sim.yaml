@@ -1,0 +1,1 @@
+../../config/cvt_sim.yaml

@@ -1,0 +1,195 @@
+"""Model parameters: the paper's defaults, validation, YAML load and save.
+
+One flat, frozen :class:`Parameters` record holds everything the plant
+needs. Its defaults are read from the package's parameter file
+(``config/cvt_sim.yaml``, a ROS 2 parameter file), so that file is the only
+place the paper's values are written down. Every field has a unit and an
+allowed range in :data:`FIELDS`; the ROS nodes build their parameter
+descriptors from the same table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """Unit, meaning and allowed closed/open interval of one parameter."""
+
+    name: str
+    unit: str
+    description: str
+    low: float = -INF
+    high: float = INF
+    low_inclusive: bool = True
+    high_inclusive: bool = True
+
+    def range_text(self) -> str:
+        lo = "[" if self.low_inclusive else "("
+        hi = "]" if self.high_inclusive else ")"
+        return f"{lo}{_fmt(self.low)}, {_fmt(self.high)}{hi}"
+
+    def check(self, value: Any) -> float:
+        """Return ``value`` as float, or raise ValueError naming the field and range."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(
+                f"{self.name}: expected a number [{self.unit}] in {self.range_text()}, "
+                f"got {type(value).__name__} {value!r}"
+            )
+        v = float(value)
+        ok = math.isfinite(v)
+        ok = ok and (v >= self.low if self.low_inclusive else v > self.low)
+        ok = ok and (v <= self.high if self.high_inclusive else v < self.high)
+        if not ok:
+            raise ValueError(
+                f"{self.name} = {v!r} is out of range: allowed {self.range_text()} "
+                f"[{self.unit}], finite ({self.description})"
+            )
+        return v
+
+
+def _fmt(x: float) -> str:
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return repr(x)
+
+
+_POS = {"low": 0.0, "low_inclusive": False}
+_NONNEG = {"low": 0.0}
+
+FIELDS: tuple[FieldSpec, ...] = (
+    FieldSpec("flywheel_inertia", "kg*m^2", "I1, flywheel and clutch", **_POS),
+    FieldSpec("output_inertia", "kg*m^2", "I3, drive train and vehicle", **_POS),
+    FieldSpec("spring_rate", "N*m/rad", "k, torsional spring", **_POS),
+    FieldSpec("damping_rate", "N*m*s/rad", "b, spring damper", **_NONNEG),
+    FieldSpec("max_spring_torque", "N*m", "spring capacity", **_POS),
+    FieldSpec("pwm_period", "s", "switching period", low=0.0, high=10.0, low_inclusive=False),
+    FieldSpec("load_torque", "N*m", "Tout, load on the output shaft"),
+    FieldSpec("input_torque", "N*m", "Tin, torque on the flywheel"),
+    FieldSpec("initial_flywheel_speed", "rad/s", "omega1(0)", **_NONNEG),
+    FieldSpec("initial_output_speed", "rad/s", "omega3(0)"),
+    FieldSpec("initial_flywheel_angle", "rad", "theta1(0)"),
+    FieldSpec("initial_output_angle", "rad", "theta3(0)"),
+    FieldSpec("initial_spring_input_angle", "rad", "theta2(0)"),
+)
+FIELD_BY_NAME: dict[str, FieldSpec] = {f.name: f for f in FIELDS}
+
+
+def _packaged_defaults() -> dict[str, float]:
+    text = resources.files("cvt_sim").joinpath("data/cvt_sim.yaml").read_text(encoding="utf-8")
+    section = _model_section(yaml.safe_load(text), "cvt_sim.yaml")
+    return {f.name: f.check(section[f.name]) for f in FIELDS}
+
+
+def _model_section(doc: Any, source: str) -> Mapping[str, Any]:
+    """The model mapping of a parameter file: flat, or a ROS 2 ``/**`` section."""
+    if not isinstance(doc, Mapping):
+        raise ValueError(f"{source}: expected a YAML mapping of parameters, got {type(doc).__name__}")
+    if "/**" in doc:
+        node = doc["/**"]
+        if not isinstance(node, Mapping) or not isinstance(node.get("ros__parameters"), Mapping):
+            raise ValueError(f"{source}: '/**' must hold a 'ros__parameters' mapping")
+        return node["ros__parameters"]
+    return doc
+
+
+_DEFAULTS = _packaged_defaults()
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """Physical parameters, operating point and initial state (SI units).
+
+    Defaults are the paper's (Table 1) from the packaged parameter file.
+    Constructing a record validates it; use :meth:`replace` to change fields.
+    """
+
+    flywheel_inertia: float = _DEFAULTS["flywheel_inertia"]
+    output_inertia: float = _DEFAULTS["output_inertia"]
+    spring_rate: float = _DEFAULTS["spring_rate"]
+    damping_rate: float = _DEFAULTS["damping_rate"]
+    max_spring_torque: float = _DEFAULTS["max_spring_torque"]
+    pwm_period: float = _DEFAULTS["pwm_period"]
+    load_torque: float = _DEFAULTS["load_torque"]
+    input_torque: float = _DEFAULTS["input_torque"]
+    initial_flywheel_speed: float = _DEFAULTS["initial_flywheel_speed"]
+    initial_output_speed: float = _DEFAULTS["initial_output_speed"]
+    initial_flywheel_angle: float = _DEFAULTS["initial_flywheel_angle"]
+    initial_output_angle: float = _DEFAULTS["initial_output_angle"]
+    initial_spring_input_angle: float = _DEFAULTS["initial_spring_input_angle"]
+
+    def __post_init__(self) -> None:
+        for spec in FIELDS:
+            object.__setattr__(self, spec.name, spec.check(getattr(self, spec.name)))
+
+    # -- derived quantities -------------------------------------------------
+    @property
+    def damping_ratio(self) -> float:
+        """zeta = b / (2 sqrt(k I3)) of the held output oscillator."""
+        return self.damping_rate / (2.0 * math.sqrt(self.spring_rate * self.output_inertia))
+
+    @property
+    def output_natural_frequency(self) -> float:
+        """sqrt(k / I3) [rad/s]: the output oscillator while the ratchet holds."""
+        return math.sqrt(self.spring_rate / self.output_inertia)
+
+    def replace(self, **changes: Any) -> "Parameters":
+        unknown = set(changes) - set(FIELD_BY_NAME)
+        if unknown:
+            raise ValueError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
+        return dataclasses.replace(self, **changes)
+
+    def with_damping_ratio(self, zeta: float) -> "Parameters":
+        """The same machine with b chosen for damping ratio ``zeta`` (>= 0)."""
+        if not (math.isfinite(zeta) and zeta >= 0.0):
+            raise ValueError(f"damping_ratio = {zeta!r} is out of range: allowed [0, inf)")
+        return self.replace(damping_rate=2.0 * zeta * math.sqrt(self.spring_rate * self.output_inertia))
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: float(getattr(self, f.name)) for f in FIELDS}
+
+    # -- YAML -----------------------------------------------------------------
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], *, source: str = "parameters") -> "Parameters":
+        """Build from a mapping; missing fields keep the defaults, unknown ones are refused."""
+        section = _model_section(data, source)
+        unknown = [k for k in section if k not in FIELD_BY_NAME]
+        if unknown:
+            raise ValueError(
+                f"{source}: unknown parameter(s) {', '.join(map(str, unknown))}; "
+                f"known: {', '.join(FIELD_BY_NAME)}"
+            )
+        checked = {k: FIELD_BY_NAME[k].check(v) for k, v in section.items()}
+        return cls(**checked)
+
+    def to_yaml(self, *, ros: bool = True) -> str:
+        body = self.as_dict()
+        doc: dict[str, Any] = {"/**": {"ros__parameters": body}} if ros else body
+        return yaml.safe_dump(doc, sort_keys=False)
+
+
+def load_config(path: str | Path) -> Parameters:
+    """Read parameters from a YAML file (flat mapping or ROS 2 parameter file)."""
+    p = Path(path)
+    try:
+        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{p}: not valid YAML: {exc}") from exc
+    if doc is None:
+        doc = {}
+    return Parameters.from_mapping(doc, source=str(p))
+
+
+def save_config(params: Parameters, path: str | Path, *, ros: bool = True) -> None:
+    """Write parameters as a ROS 2 parameter file (or a flat mapping)."""
+    Path(path).write_text(params.to_yaml(ros=ros), encoding="utf-8")
