@@ -8,13 +8,13 @@ side exactly per segment, so ``residual`` is rounding alone.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from .modes import TH2, TH3, W1, W3, FloatArray
 from .params import Parameters
 
 
-@dataclass(frozen=True)
-class StoredEnergy:
+class StoredEnergy(NamedTuple):
     """Energy held by each element [J]."""
 
     flywheel: float

@@ -12,7 +12,9 @@ spring deflection delta = theta2 - theta3 picks the mode: > 0 the ratchet
 holds (HELD), < 0 the over-running clutch drives the flywheel (RELEASED),
 0 the intermediate shaft freewheels with the output (FREE). The paper's
 generative FREE and regenerative FREE are the same physics, so there are
-five distinct modes for MODEL.md's six rows.
+five distinct modes for MODEL.md's six rows. A sixth, STALLED, is what the
+same ratchet rule gives when the clutch is held on after the flywheel has
+been drained to rest: the flywheel cannot turn backwards either.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ class Mode(enum.IntEnum):
     FREE = 2      # switches off, delta = 0: omega2 = omega3
     BRAKED = 3    # brake on: omega2 = 0
     RELEASED = 4  # brake off, delta < 0: over-running clutch, omega2 = omega1
+    STALLED = 5   # clutch on, flywheel drained to rest: the ratchet holds shaft and flywheel, omega1 = omega2 = 0
 
 
 class Dynamics(enum.Enum):
@@ -57,6 +60,7 @@ class Dynamics(enum.Enum):
     ON = "on"      # omega2 = omega1
     OFF = "off"    # omega2 = 0
     FREE = "free"  # omega2 = omega3, delta constant
+    STALL = "stall"  # omega1 = omega2 = 0 held by the ratchet through the engaged clutch
 
 
 MODE_DYNAMICS: dict[Mode, Dynamics] = {
@@ -65,6 +69,7 @@ MODE_DYNAMICS: dict[Mode, Dynamics] = {
     Mode.HELD: Dynamics.OFF,
     Mode.BRAKED: Dynamics.OFF,
     Mode.FREE: Dynamics.FREE,
+    Mode.STALLED: Dynamics.STALL,
 }
 
 
@@ -95,6 +100,10 @@ def system_matrix(dyn: Dynamics, p: Parameters) -> FloatArray:
     elif dyn is Dynamics.OFF:
         # I1 w1' = Tin; I3 w3' = k(th2 - th3) - b w3 - Tout; th2' = 0
         m[W3, [TH3, W3, TH2]] = [-k / i3, -b / i3, k / i3]
+    elif dyn is Dynamics.STALL:
+        # As OFF, and the ratchet also holds the clutched flywheel: w1' = 0.
+        m[W1, TIN] = 0.0
+        m[W3, [TH3, W3, TH2]] = [-k / i3, -b / i3, k / i3]
     else:
         # I1 w1' = Tin; I3 w3' = k(th2 - th3) - Tout; th2' = w3 (delta constant)
         m[W3, [TH3, TH2]] = [-k / i3, k / i3]
@@ -105,7 +114,7 @@ def system_matrix(dyn: Dynamics, p: Parameters) -> FloatArray:
 def paper_matrices(p: Parameters) -> dict[Dynamics, tuple[FloatArray, FloatArray, FloatArray]]:
     """(A, B_in, B_out) in the paper's 5-state form, read off the augmented matrices."""
     out = {}
-    for dyn in Dynamics:
+    for dyn in (Dynamics.ON, Dynamics.OFF, Dynamics.FREE):
         m = system_matrix(dyn, p)
         out[dyn] = (m[:N_STATE, :N_STATE].copy(), m[:N_STATE, TIN].copy(), m[:N_STATE, TOUT].copy())
     return out

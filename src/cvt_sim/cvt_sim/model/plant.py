@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Callable, NamedTuple
 
 import numpy as np
 from scipy.optimize import brentq
@@ -33,18 +34,20 @@ from .modes import (
     Actuator, Dynamics, FloatArray, Mode, omega2_row, system_matrix,
 )
 from .params import FIELD_BY_NAME, Parameters
+from . import speculative
 from .propagator import ModePropagator
 
 # Root-finding tolerance on segment-local time [s] (the requirement is 1e-9 s).
 EVENT_XTOL = 1e-13
+# Relative rounding of an output evaluated as a sum of terms (x its sum of |terms|).
+ROUNDING = 1e-12
 # Longest exactly propagated piece; longer spans are chained (keeps t^j terms small).
 MAX_SEGMENT = 1.0
 # Mode changes allowed within one advance before the plant declares chattering.
 MAX_EVENTS_PER_PERIOD = 1000
 
 
-@dataclass(frozen=True)
-class ModeChange:
+class ModeChange(NamedTuple):
     """A change of mode at an exact simulated time [s]."""
 
     time: float
@@ -88,8 +91,7 @@ class Samples:
         return int(self.time.size)
 
 
-@dataclass(frozen=True)
-class PeriodReport:
+class PeriodReport(NamedTuple):
     """Exact figures of one closed PWM period."""
 
     index: int
@@ -149,11 +151,63 @@ class _EventFn:
 @dataclass
 class _ModeTables:
     prop: ModePropagator
-    outputs: FloatArray  # (7, n_cols): y, dy/dt, omega2 - omega3, omega2, then event g, dg/dt
+    full: FloatArray  # (7, 7 + n_cols): identity (the state), then y, dy/dt, w2 - w3, w2, event g, dg/dt
     events: list[_EventFn] = field(default_factory=list)
+    op: FloatArray = field(default_factory=lambda: np.zeros(0))  # z0 -> basis coefficients of `full`
+    abs_full_t: FloatArray = field(default_factory=lambda: np.zeros(0))  # |full|^T, for rounding scales
 
 
-_COL_Y, _COL_YD, _COL_SLIP, _COL_W2 = 0, 1, 2, 3
+class _SampleSink:
+    """Collects sample rows of one advance; built into :class:`Samples` once."""
+
+    def __init__(self) -> None:
+        self.times: list[FloatArray] = []
+        self.rows: list[FloatArray] = []
+        self.modes: list[np.ndarray] = []
+
+    def add(self, times: FloatArray, rows: FloatArray, mode: "int | np.ndarray") -> None:
+        """``rows``: (>= _N_COMMON, len(times)), one column per time; one mode or one per time."""
+        self.times.append(times)
+        self.rows.append(rows[:_N_COMMON])
+        self.modes.append(np.broadcast_to(np.asarray(mode, dtype=int), times.shape))
+
+
+_COL_Y, _COL_YD, _COL_SLIP, _COL_W2 = 0, 1, 2, 3  # output columns (after the 7 state columns)
+_N_COMMON = N_AUG + 4  # state and the outputs every mode has
+
+
+def _root_past(g: Callable[[float], float], a: float, b: float) -> float:
+    """The root of g in (a, b] (g(a) > 0 > g(b)), taken where g <= 0.
+
+    brentq may stop a hair before the crossing; the event must be taken on
+    its far side, or the next mode sees its own release condition at once
+    (a ratchet that locks while the output still creeps forward).
+    """
+    if g(a) <= 0.0:
+        return a  # the exact start value was > 0: the crossing is at a, to rounding
+    r = float(brentq(g, a, b, xtol=EVENT_XTOL))
+    step = EVENT_XTOL
+    while g(r) > 0.0 and r < b:
+        r = min(b, r + step)
+        step *= 2.0
+    return r
+
+
+def _bracketed_root(g: Callable[[float], float], a: float, b: float) -> float | None:
+    """A root of g in [a, b] if g changes sign there as evaluated, else None.
+
+    Scan values at a piece's start come from z exactly while g goes through
+    the basis sum, so a derivative that is ~0 at an endpoint may disagree in
+    sign by rounding: then the stationary point is the endpoint itself.
+    """
+    ga, gb = g(a), g(b)
+    if ga == 0.0:
+        return a
+    if gb == 0.0:
+        return b
+    if (ga < 0.0) == (gb < 0.0):
+        return None
+    return float(brentq(g, a, b, xtol=EVENT_XTOL))
 
 
 def sample_grid(t_start: float, t_end: float, interval: float) -> FloatArray:
@@ -176,6 +230,7 @@ class Plant:
 
     def __init__(self, params: Parameters | None = None, command: PwmCommand | None = None) -> None:
         self.params = params if params is not None else Parameters()
+        self._zbuf = np.empty(N_AUG)
         self._tables = self._build_tables(self.params)
         self.reset(command)
 
@@ -186,7 +241,11 @@ class Plant:
         k = p.spring_rate
         e = np.eye(N_AUG)
         c_delta = e[TH2] - e[TH3]
+        # Torque the ratchet must push on the locked flywheel and shaft: k delta - b w3 - Tin.
+        c_lock = k * c_delta - p.damping_rate * e[W3] - e[TIN]
         event_defs: dict[Mode, list[tuple[str, FloatArray, Mode]]] = {
+            Mode.ENGAGED: [("flywheel_stall", e[W1], Mode.STALLED)],
+            Mode.STALLED: [("flywheel_unstall", c_lock, Mode.ENGAGED)],
             Mode.HELD: [("ratchet_release", c_delta, Mode.FREE)],
             Mode.RELEASED: [("overrun_release", -c_delta, Mode.FREE)],
             Mode.FREE: [("ratchet_lock", e[W3], Mode.HELD),
@@ -202,7 +261,8 @@ class Plant:
             for cause, c, target in event_defs.get(mode, []):
                 events.append(_EventFn(cause, target, len(cols)))
                 cols += [c, mt @ c]
-            tables[mode] = _ModeTables(prop, np.array(cols).T, events)
+            full = np.hstack([np.eye(N_AUG), np.array(cols).T])
+            tables[mode] = _ModeTables(prop, full, events, prop.output_operator(full), np.abs(full.T))
         return tables
 
     def reset(self, command: PwmCommand | None = None) -> None:
@@ -225,6 +285,55 @@ class Plant:
         self._periods: list[PeriodReport] = []
         self.mode = self._resolve_mode(self._actuator_on())
         self._events_this_period = 0
+
+    def clone(self) -> "Plant":
+        """An independent copy sharing the (immutable) mode tables: a predictor."""
+        other = Plant.__new__(Plant)
+        other.__dict__.update(self.__dict__)
+        other.state = self.state.copy()
+        other._zbuf = np.empty(N_AUG)
+        other.ledger = EnergyLedger(self.ledger.initial, self.ledger.input_work, self.ledger.load_work,
+                                    self.ledger.dissipated, self.ledger.parameter_steps)
+        other._acc = _PeriodAccumulator(**self._acc.__dict__)
+        other._changes = []
+        other._periods = []
+        return other
+
+    def predict_period(self, command: PwmCommand) -> PeriodReport:
+        """Exact report of one period run with ``command`` from the current state.
+
+        The plant is left untouched; the prediction's period starts now (on
+        the nanosecond grid).
+        """
+        trial = self.clone()
+        trial.period_start_ns = round(trial.time * 1e9)
+        trial.time = trial.period_start
+        trial._acc = _PeriodAccumulator(trial.time, trial.stored())
+        trial._events_this_period = 0
+        return trial.run_periods([command]).periods[0]
+
+    def actuated_torque(self, actuator: Actuator) -> "Callable[[float], float]":
+        """y(t) [N*m], t [s] from now, if ``actuator`` were switched on now and held.
+
+        Exact (the actuated modes have no state events): for predicting when
+        a pulse reaches a torque, which a sampled signal cannot show.
+        """
+        if actuator is Actuator.NONE:
+            raise ValueError("actuator must be clutch or brake")
+        tables = self._tables[Mode.ENGAGED if actuator is Actuator.CLUTCH else Mode.BRAKED]
+        hy = (tables.op @ self._z()).reshape(-1, tables.prop.n_basis)[N_AUG + _COL_Y].tolist()
+        basis = tables.prop.basis
+        return lambda t: math.fsum(a * b for a, b in zip(hy, basis(t)))
+
+    def set_state(self, state: FloatArray, *, time: float | None = None) -> None:
+        """Overwrite the state x = [theta1, theta3, omega1, omega3, theta2] (e.g. from a measurement)."""
+        x = np.asarray(state, dtype=float)
+        if x.shape != (N_STATE,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"state must be 5 finite numbers [rad, rad, rad/s, rad/s, rad], got {state!r}")
+        self.state = x.copy()
+        if time is not None:
+            self.time = float(time)
+        self.mode = self._resolve_mode(self._actuator_on())
 
     def set_parameters(self, params: Parameters) -> None:
         """Change physical parameters from now on; the state carries over."""
@@ -275,14 +384,15 @@ class Plant:
 
     def sample(self) -> Samples:
         """The current state as a one-row :class:`Samples`."""
-        return self._sample_block(np.array([self.time]), self._tables[self.mode],
-                                  self._coefficients(self._tables[self.mode].prop), self.time)
+        sink = _SampleSink()
+        self._sample_now(np.array([self.time]), sink)
+        return self._rows_to_samples(sink)
 
     # -- advancing -------------------------------------------------------------------
     def advance_to(self, t_end: float, sample_times: FloatArray | None = None) -> AdvanceResult:
         """Advance exactly to ``t_end`` [s].
 
-        ``sample_times`` (sorted, within [now, t_end)) are returned as exact
+        ``sample_times`` (sorted, within [now, t_end]) are returned as exact
         samples; a sample at a switching instant shows the state (which is
         continuous) and the mode after the switch.
         """
@@ -293,14 +403,49 @@ class Plant:
             raise ValueError(f"sample_times must be sorted and lie within [{self.time!r}, {t_end!r}] [s]")
         self._changes = []
         self._periods = []
-        parts: list[Samples] = []
+        sink = _SampleSink()
+        cursor = self._advance(t_end, ts, 0, sink)
+        if cursor < ts.size:  # samples exactly at t_end: the state now reached
+            self._sample_now(ts[cursor:], sink)
+        return AdvanceResult(self._rows_to_samples(sink), self._changes, self._periods)
+
+    def run_periods(self, commands: list[PwmCommand], sample_interval: float | None = None) -> AdvanceResult:
+        """Run one period per command, each applied at its period's start.
+
+        With ``sample_interval`` [s], samples on that grid (nanosecond-exact)
+        over the whole run, end excluded.
+        """
+        self._changes = []
+        self._periods = []
+        sink = _SampleSink()
+        t_final = (self.period_start_ns + sum(c.period_ns for c in commands)) / 1e9
+        ts = sample_grid(self.time, t_final, sample_interval) if sample_interval else np.zeros(0)
         cursor = 0
+        i = 0
+        block = speculative.BLOCK_MIN  # grows while speculation holds, shrinks when it fails
+        skip = 0
+        while i < len(commands):
+            self._apply_now(commands[i])
+            n = speculative.eligible(commands, i, block) if self.pending is None and skip == 0 else 0
+            if n > 1:
+                done, cursor = speculative.run_block(self, commands[i:i + n], ts, cursor, sink)
+                block = min(2 * block, speculative.BLOCK_MAX) if done == n else speculative.BLOCK_MIN
+                if done:
+                    i += done
+                    continue
+                skip = 8  # this stretch has events: go exact for a while
+            skip = max(skip - 1, 0)
+            cursor = self._advance(self.period_end, ts, cursor, sink)
+            i += 1
+        return AdvanceResult(self._rows_to_samples(sink), self._changes, self._periods)
+
+    def _advance(self, t_end: float, ts: FloatArray, cursor: int, sink: "_SampleSink") -> int:
         while True:
             bp = min(t_end, self.period_end)
             if self._actuator_on() and self.time < self.switch_time:
                 bp = min(bp, self.switch_time)
             while self.time < bp:
-                cursor = self._propagate(bp, ts, cursor, parts)
+                cursor = self._propagate(bp, ts, cursor, sink)
             if self.time >= self.period_end:
                 self._close_period()
                 continue
@@ -308,30 +453,15 @@ class Plant:
                     and self.command.on_time < self.command.period and self._mode_is_actuated():
                 self._set_mode(self._resolve_mode(False), "switch_off")
             if self.time >= t_end:
-                break
-        # Samples exactly at t_end belong to the state now reached.
-        if cursor < ts.size:
-            tail = ts[cursor:]
-            tables = self._tables[self.mode]
-            parts.append(self._sample_block(tail, tables, self._coefficients(tables.prop), self.time))
-        return AdvanceResult(Samples.concat(parts), self._changes, self._periods)
+                return cursor
 
-    def run_periods(self, commands: list[PwmCommand], sample_interval: float | None = None) -> AdvanceResult:
-        """Run one period per command (each queued at its period's start)."""
-        samples: list[Samples] = []
-        changes: list[ModeChange] = []
-        periods: list[PeriodReport] = []
-        for cmd in commands:
-            self._apply_now(cmd)
-            t_end = self.period_end
-            ts = None
-            if sample_interval:
-                ts = sample_grid(self.time, t_end, sample_interval)
-            res = self.advance_to(t_end, ts)
-            samples.append(res.samples)
-            changes += res.mode_changes
-            periods += res.periods
-        return AdvanceResult(Samples.concat(samples), changes, periods)
+    def _sample_now(self, times: FloatArray, sink: "_SampleSink") -> None:
+        tables = self._tables[self.mode]
+        z = self._z()
+        hz = (tables.op @ z).reshape(-1, tables.prop.n_basis)
+        rows = hz @ tables.prop.basis_rows(times - self.time)
+        rows[:, times == self.time] = (tables.full.T @ z)[:, None]
+        sink.add(times, rows, int(self.mode))
 
     def _apply_now(self, cmd: PwmCommand) -> None:
         """Start the current period over with ``cmd`` (only at a period start)."""
@@ -348,14 +478,23 @@ class Plant:
         return c.actuator is not Actuator.NONE and self.time < self.period_start + c.on_time
 
     def _mode_is_actuated(self) -> bool:
-        return self.mode in (Mode.ENGAGED, Mode.BRAKED)
+        return self.mode in (Mode.ENGAGED, Mode.BRAKED, Mode.STALLED)
+
+    def _lock_torque(self) -> float:
+        p = self.params
+        return p.spring_rate * self._delta() - p.damping_rate * float(self.state[W3]) - self.input_torque
 
     def _delta(self) -> float:
         return float(self.state[TH2] - self.state[TH3])
 
     def _resolve_mode(self, actuator_on: bool) -> Mode:
         if actuator_on:
-            return Mode.ENGAGED if self.command.actuator is Actuator.CLUTCH else Mode.BRAKED
+            if self.command.actuator is Actuator.BRAKE:
+                return Mode.BRAKED
+            if self.state[W1] <= 0.0 and self._lock_torque() >= 0.0:
+                self.state[W1] = 0.0
+                return Mode.STALLED  # clutching a flywheel at rest against the ratchet
+            return Mode.ENGAGED
         d = self._delta()
         tol = 1e-12 + 8 * np.finfo(float).eps * abs(float(self.state[TH3]))
         if d > tol:
@@ -377,9 +516,6 @@ class Plant:
         z[TIN] = self.input_torque
         z[TOUT] = self.load_torque
         return z
-
-    def _coefficients(self, prop: ModePropagator) -> FloatArray:
-        return prop.coefficients(self._z())
 
     def _close_period(self) -> None:
         acc = self._acc
@@ -404,72 +540,102 @@ class Plant:
         self._acc = _PeriodAccumulator(self.time, now)
         self._set_mode(self._resolve_mode(self._actuator_on()), "period")
 
-    def _sample_block(self, times: FloatArray, tables: _ModeTables, h: FloatArray, t0: float) -> Samples:
-        f = tables.prop.basis_array(times - t0)
-        z = f @ h
-        y = z @ tables.outputs[:, _COL_Y]
-        slip = z @ tables.outputs[:, _COL_SLIP]
-        return Samples(
-            time=np.array(times, dtype=float), state=z[:, :N_STATE].copy(),
-            omega2=z @ tables.outputs[:, _COL_W2], mode=np.full(times.size, int(self.mode)),
-            spring_torque=y, damper_torque=self.params.damping_rate * slip,
-        )
+    def _rows_to_samples(self, sink: "_SampleSink") -> Samples:
+        if not sink.times:
+            return Samples.empty()
+        t = np.concatenate(sink.times)
+        v = np.concatenate(sink.rows, axis=1).T
+        mode = np.concatenate(sink.modes)
+        o = N_AUG
+        return Samples(time=t, state=v[:, :N_STATE].copy(), omega2=v[:, o + _COL_W2].copy(), mode=mode,
+                       spring_torque=v[:, o + _COL_Y].copy(),
+                       damper_torque=self.params.damping_rate * v[:, o + _COL_SLIP])
 
-    def _propagate(self, t_target: float, ts: FloatArray, cursor: int, parts: list[Samples]) -> int:
-        """One exact piece in the current mode, stopping at the first state event."""
+    def _propagate(self, t_target: float, ts: FloatArray, cursor: int, out: "_SampleSink") -> int:
+        """One exact piece in the current mode, stopping at the first state event.
+
+        A single basis evaluation serves the event scan, the quadrature of the
+        period integrals and the requested samples; only a piece cut short by
+        an event needs a second one for its quadrature.
+        """
         tables = self._tables[self.mode]
         prop = tables.prop
         t0 = self.time
-        tau = min(t_target - t0, MAX_SEGMENT)
-        h = self._coefficients(prop)
-        hc = h @ tables.outputs  # (n_basis, n_cols): outputs as basis coefficients
+        tau = min(t_target - t0, MAX_SEGMENT, prop.max_span)
+        z = self._zbuf
+        z[:N_STATE] = self.state
+        z[TIN] = self.input_torque
+        z[TOUT] = self.load_torque
+        hz = (tables.op @ z).reshape(-1, prop.n_basis)  # outputs x basis coefficients
         grid = self._scan_grid(prop, tau)
-        fg = prop.basis_array(grid)
-        vals = fg @ hc  # (n_grid, n_cols)
+        nodes, weights = prop.gauss_nodes(tau)
+        stop = int(ts.searchsorted(t0 + tau))
+        ng, nn = grid.shape[0], nodes.shape[0]
+        v = hz @ prop.basis_rows(np.concatenate((grid, nodes, ts[cursor:stop] - t0)))
+        # At the piece start use z itself: exact, where the basis sum rounds
+        # (a snapped delta = 0 must read as 0, not 1e-13).
+        v[:, 0] = tables.full.T @ z
+        o = N_AUG
 
         tau_end, event = tau, None
+        if tables.events:
+            # Rounding scale of each output at the start: sum of |terms| of c . z.
+            scale = tables.abs_full_t @ np.abs(z)
         for ev in tables.events:
-            t_hit = self._first_crossing(prop, hc[:, ev.col], hc[:, ev.col + 1], grid, vals[:, ev.col],
-                                         vals[:, ev.col + 1])
+            c = o + ev.col
+            t_hit = self._first_crossing(prop, hz[c], hz[c + 1], v[c, :ng], v[c + 1, :ng], grid,
+                                         ROUNDING * float(scale[c]), ROUNDING * float(scale[c + 1]))
             if t_hit is not None and t_hit < tau_end:
                 tau_end, event = t_hit, ev
-        if event is not None:
+        if event is None:
+            y_n = v[o + _COL_Y, ng:ng + nn]
+            s_n = v[o + _COL_SLIP, ng:ng + nn]
+            z_end = v[:N_STATE, ng - 1]
+            seg_end = t0 + tau if tau < t_target - t0 else t_target
+            ys, yds = v[o + _COL_Y, :ng], v[o + _COL_YD, :ng]
+        else:
+            nodes, weights = prop.gauss_nodes(tau_end)
+            vn = hz @ prop.basis_rows(np.append(nodes, tau_end))
+            if tau_end == 0.0:
+                vn[:, -1] = v[:, 0]  # a zero-length piece changes nothing
+            y_n, s_n = vn[o + _COL_Y, :-1], vn[o + _COL_SLIP, :-1]
+            z_end = vn[:N_STATE, -1]
+            seg_end = t0 + tau_end
             keep = grid < tau_end
+            ys = np.append(v[o + _COL_Y, :ng][keep], vn[o + _COL_Y, -1])
+            yds = np.append(v[o + _COL_YD, :ng][keep], vn[o + _COL_YD, -1])
             grid = np.append(grid[keep], tau_end)
-            vals = np.vstack([vals[keep], np.array(prop.basis(tau_end)) @ hc])
-        seg_end = t0 + tau_end if event is not None or tau < t_target - t0 else t_target
+            stop = int(ts.searchsorted(seg_end))
 
-        # Samples inside [t0, seg_end).
-        stop = int(np.searchsorted(ts, seg_end, side="left"))
-        if stop > cursor:
-            parts.append(self._sample_block(ts[cursor:stop], tables, h, t0))
+        if stop > cursor:  # samples inside [t0, seg_end)
+            rows = v[:_N_COMMON, ng + nn:ng + nn + stop - cursor]
+            if ts[cursor] == t0:
+                rows[:, 0] = v[:_N_COMMON, 0]  # exactly at the piece start: z itself
+            out.add(ts[cursor:stop], rows, int(self.mode))
             cursor = stop
 
-        # Exact integrals over the piece.
-        p = self.params
-        fint, gram = prop.gram(tau_end)
-        hy = hc[:, _COL_Y]
-        hs = hc[:, _COL_SLIP]
-        acc = self._acc
-        acc.int_y += float(fint @ hy)
-        acc.int_y2 += float(hy @ gram @ hy)
-        diss = p.damping_rate * float(hs @ gram @ hs)
-        z_end = np.array(prop.basis(tau_end)) @ h
+        # Exact integrals over the piece (the Gauss rule is exact for these integrands).
+        int_y = float(weights @ y_n)
+        int_y2 = float(weights @ (y_n * y_n))
+        diss = self.params.damping_rate * float(weights @ (s_n * s_n))
         w_in = self.input_torque * float(z_end[TH1] - self.state[TH1])
         w_load = self.load_torque * float(z_end[TH3] - self.state[TH3])
+        acc = self._acc
+        acc.int_y += int_y
+        acc.int_y2 += int_y2
         acc.dissipated += diss
         acc.input_work += w_in
         acc.load_work += w_load
-        self.ledger.dissipated += diss
-        self.ledger.input_work += w_in
-        self.ledger.load_work += w_load
-        peak, low = self._extrema(prop, hc[:, _COL_Y], hc[:, _COL_YD], grid, vals[:, _COL_Y],
-                                  vals[:, _COL_YD])
-        acc.peak = max(acc.peak, peak)
-        acc.low = min(acc.low, low)
+        led = self.ledger
+        led.dissipated += diss
+        led.input_work += w_in
+        led.load_work += w_load
+        self._extrema(prop, hz[o + _COL_Y], hz[o + _COL_YD], grid, ys, yds, acc)
 
-        self.state = z_end[:N_STATE].copy()
+        self.state = z_end.copy()
         self.time = seg_end
+        if self.mode is Mode.STALLED:
+            self.state[W1] = 0.0  # held at rest exactly (the basis sum rounds)
         if event is not None:
             self._events_this_period += 1
             if self._events_this_period > MAX_EVENTS_PER_PERIOD:
@@ -477,6 +643,8 @@ class Plant:
                                    f"in period {self.period_index} at t = {self.time!r}")
             if event.target is Mode.FREE or self.mode is Mode.FREE:
                 self.state[TH2] = self.state[TH3]  # FREE holds delta = 0 exactly
+            if event.target is Mode.STALLED:
+                self.state[W1] = 0.0  # at rest against the ratchet
             self._set_mode(event.target, event.cause)
         return cursor
 
@@ -485,41 +653,66 @@ class Plant:
         # Event functions are sums of a low-degree polynomial and exponentials of
         # rate <= prop.rate; on panels of 0.5 / rate neither g nor dg/dt can
         # cross zero twice unseen, which the extremum check below relies on.
-        n = 1 + max(1, math.ceil(tau * prop.rate / 0.5))
-        return np.linspace(0.0, tau, n)
+        n = max(1, math.ceil(tau * prop.rate / 0.5))
+        if n == 1:
+            return np.array((0.0, tau))
+        g = np.arange(n + 1) * (tau / n)
+        g[-1] = tau
+        return g
 
     @staticmethod
-    def _first_crossing(prop: ModePropagator, hg: FloatArray, hd: FloatArray, grid: FloatArray,
-                        g: FloatArray, gd: FloatArray) -> float | None:
-        """First time in [0, tau] where g goes from >= 0 to < 0."""
+    def _first_crossing(prop: ModePropagator, hg: FloatArray, hd: FloatArray, g_arr: FloatArray,
+                        gd_arr: FloatArray, grid: FloatArray, g_tol: float, gd_tol: float) -> float | None:
+        """First time in [0, tau] where g goes from >= 0 to < 0.
+
+        At the start, values within rounding (``g_tol``, ``gd_tol``) of zero
+        do not count: a mode entered at its own boundary (a ratchet that just
+        locked, a flywheel just released) must not read rounding as a reason
+        to leave at once.
+        """
         def gf(t: float) -> float:
             return float(np.dot(prop.basis(t), hg))
 
         def gdf(t: float) -> float:
             return float(np.dot(prop.basis(t), hd))
 
-        if g[0] < 0.0 or (g[0] == 0.0 and gd[0] < 0.0):
+        g = g_arr.tolist()
+        gd = gd_arr.tolist()
+        if g[0] < -g_tol or (abs(g[0]) <= g_tol and gd[0] < -gd_tol):
             return 0.0  # inconsistent on entry: the one-way device acts at once
-        for i in range(grid.size - 1):
+        if g[0] <= g_tol:
+            g[0] = g_tol  # at the boundary, moving inwards (or still): the start counts as inside
+        for i in range(len(g) - 1):
             a, b = float(grid[i]), float(grid[i + 1])
             if g[i + 1] < 0.0:
-                return float(brentq(gf, a, b, xtol=EVENT_XTOL)) if g[i] > 0.0 else a
+                return _root_past(gf, a, b) if g[i] > 0.0 else a
             if gd[i] < 0.0 < gd[i + 1]:
                 # A dip between scan points: does its minimum go below zero?
-                tm = float(brentq(gdf, a, b, xtol=EVENT_XTOL))
-                if gf(tm) < 0.0:
-                    return float(brentq(gf, a, tm, xtol=EVENT_XTOL))
+                tm = _bracketed_root(gdf, a, b)
+                if tm is not None and gf(tm) < 0.0 and gf(a) > 0.0:
+                    return _root_past(gf, a, tm)
         return None
 
     @staticmethod
     def _extrema(prop: ModePropagator, hy: FloatArray, hd: FloatArray, grid: FloatArray,
-                 y: FloatArray, yd: FloatArray) -> tuple[float, float]:
-        """Exact max and min of y over the piece (endpoints and stationary points)."""
-        hi, lo = float(np.max(y)), float(np.min(y))
-        flips = np.nonzero(np.sign(yd[:-1]) * np.sign(yd[1:]) < 0)[0]
-        for i in flips:
-            tm = float(brentq(lambda t: float(np.dot(prop.basis(t), hd)), grid[i], grid[i + 1],
-                              xtol=EVENT_XTOL))
-            v = float(np.dot(prop.basis(tm), hy))
-            hi, lo = max(hi, v), min(lo, v)
-        return hi, lo
+                 y: FloatArray, yd: FloatArray, acc: _PeriodAccumulator) -> None:
+        """Fold the exact max and min of y over the piece into ``acc``.
+
+        Candidates are the scan points and the stationary points of y between
+        them (sign changes of dy/dt on the scan grid).
+        """
+        yl = y.tolist()
+        hi, lo = max(yl), min(yl)
+        ydl = yd.tolist()
+        for i in range(len(ydl) - 1):
+            if ydl[i] * ydl[i + 1] < 0.0:
+                tm = _bracketed_root(lambda t: float(np.dot(prop.basis(t), hd)), float(grid[i]),
+                                     float(grid[i + 1]))
+                if tm is None:
+                    continue
+                val = float(np.dot(prop.basis(tm), hy))
+                hi, lo = max(hi, val), min(lo, val)
+        if hi > acc.peak:
+            acc.peak = hi
+        if lo < acc.low:
+            acc.low = lo

@@ -30,6 +30,8 @@ FloatArray = NDArray[np.float64]
 # Gauss-Legendre rule used for integrals of products of basis functions.
 _GL_N = 12
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(_GL_N)
+_GL_UNIT_X = 0.5 * (_GL_X + 1.0)  # nodes on [0, 1]
+_GL_UNIT_W = 0.5 * _GL_W
 # Longest span (in units of 1/|lambda|max) one Gauss panel covers.
 _PANEL = 1.5
 
@@ -104,10 +106,13 @@ class ModePropagator:
         else:
             osc = _Osc(0)
         self._osc = osc
+        self._w = math.sqrt(abs(osc.d))  # oscillation (d < 0) or spread (d > 0) rate
         self.basis_matrices = np.array(mats)  # (n_basis, n, n)
         self.n_basis = len(mats)
         # Fastest rate of change, for event scan spacing and quadrature panels.
-        self.rate = max(abs(osc.s) + math.sqrt(abs(osc.d)), 0.0) if osc.n else 0.0
+        self.rate = abs(osc.s) + math.sqrt(abs(osc.d)) if osc.n else 0.0
+        # Longest piece evaluated in one go: keeps e^{st} sinh(rt) far from overflow.
+        self.max_span = 200.0 / self.rate if self.rate > 0 else math.inf
 
     @staticmethod
     def _count_zero(mags: FloatArray, norm: float) -> int:
@@ -143,17 +148,40 @@ class ModePropagator:
 
     def basis_array(self, t: FloatArray) -> FloatArray:
         """f(t) for an array of times: shape (len(t), n_basis)."""
-        t = np.asarray(t, dtype=float)
-        f = np.empty((t.size, self.n_basis))
-        f[:, 0] = 1.0
-        for j in range(1, self.n_poly):
-            f[:, j] = f[:, j - 1] * t / j
+        return self.basis_rows(np.asarray(t, dtype=float)).T
+
+    def basis_rows(self, t: FloatArray) -> FloatArray:
+        """f(t) as rows: shape (n_basis, len(t)); the fast path of the plant."""
+        f = np.empty((self.n_basis, t.shape[0]))
+        f[0].fill(1.0)
+        if self.n_poly > 1:
+            f[1] = t
+        for j in range(2, self.n_poly):
+            np.multiply(f[j - 1], t, out=f[j])
+            f[j] *= 1.0 / j
         osc = self._osc
         k = self.n_poly
         if osc.n == 2:
-            f[:, k], f[:, k + 1] = _cs_array(osc.s, osc.d, t)
+            e = np.exp(t * osc.s)
+            if osc.d < 0.0:
+                wt = t * self._w
+                np.cos(wt, out=f[k])
+                np.sin(wt, out=f[k + 1])
+                f[k] *= e
+                e *= 1.0 / self._w
+                f[k + 1] *= e
+            elif osc.d > 0.0:
+                rt = t * self._w
+                np.cosh(rt, out=f[k])
+                np.sinh(rt, out=f[k + 1])
+                f[k] *= e
+                e *= 1.0 / self._w
+                f[k + 1] *= e
+            else:
+                f[k] = e
+                np.multiply(e, t, out=f[k + 1])
         elif osc.n == 1:
-            f[:, k] = np.exp(osc.s * t)
+            np.exp(t * osc.s, out=f[k])
         return f
 
     def phi(self, t: float) -> FloatArray:
@@ -164,64 +192,43 @@ class ModePropagator:
         """H = G @ z0, shape (n_basis, n): then z(t) = f(t) @ H."""
         return self.basis_matrices @ z0
 
-    def gram(self, tau: float) -> tuple[FloatArray, FloatArray]:
-        """(integral of f, integral of f f^T) over [0, tau], exact to rounding.
+    def output_operator(self, c: FloatArray) -> FloatArray:
+        """K, shape (n_out * n_basis, n): (K @ z0).reshape(n_out, n_basis) = ((G @ z0) @ c).T.
+
+        Then the outputs z(t) @ c at times t are that matrix @ basis_rows(t).
+        """
+        k = np.einsum("mij,iq->qmj", self.basis_matrices, c)
+        return np.ascontiguousarray(k.reshape(-1, self.matrix.shape[0]))
+
+    def gauss_nodes(self, tau: float) -> tuple[FloatArray, FloatArray]:
+        """Nodes and weights integrating products of basis functions over [0, tau].
 
         Composite Gauss-Legendre on panels no longer than _PANEL / rate: the
-        integrands are polynomials of low degree times exponentials, for which
-        a 12-point rule on such panels is exact to double precision.
+        integrands are low-degree polynomials times exponentials, for which a
+        12-point rule on such panels is exact to double precision.
         """
         panels = max(1, math.ceil(tau * self.rate / _PANEL))
         h = tau / panels
-        nodes = (np.arange(panels)[:, None] * h + 0.5 * h * (_GL_X + 1.0)[None, :]).ravel()
-        w = np.tile(0.5 * h * _GL_W, panels)
+        if panels == 1:
+            return h * _GL_UNIT_X, h * _GL_UNIT_W
+        nodes = (np.arange(panels)[:, None] * h + h * _GL_UNIT_X[None, :]).ravel()
+        return nodes, np.tile(h * _GL_UNIT_W, panels)
+
+    def gram(self, tau: float) -> tuple[FloatArray, FloatArray]:
+        """(integral of f, integral of f f^T) over [0, tau], exact to rounding."""
+        nodes, w = self.gauss_nodes(tau)
         f = self.basis_array(nodes)
         fw = f * w[:, None]
         return fw.sum(axis=0), fw.T @ f
 
 
 def _cs_scalar(s: float, d: float, t: float) -> tuple[float, float]:
-    """(e^{st} c(t), e^{st} sigma(t)) for one t."""
-    x = d * t * t
-    if abs(x) < 1e-4:
-        # Series through critical damping: c = 1 + x/2 + x^2/24 + x^3/720, sigma = t(1 + x/6 + ...).
-        e = math.exp(s * t)
-        return (e * (1.0 + x * (0.5 + x * (1.0 / 24.0 + x / 720.0))),
-                e * t * (1.0 + x * (1.0 / 6.0 + x * (1.0 / 120.0 + x / 5040.0))))
-    if d > 0.0:
-        r = math.sqrt(d)
-        ep = math.exp((s + r) * t)
-        em = math.exp((s - r) * t)
-        return 0.5 * (ep + em), 0.5 * (ep - em) / r
-    w = math.sqrt(-d)
+    """(e^{st} c(t), e^{st} sigma(t)) for one t; sinh/sin keep small r t accurate."""
     e = math.exp(s * t)
-    return e * math.cos(w * t), e * math.sin(w * t) / w
-
-
-def _cs_array(s: float, d: float, t: FloatArray) -> tuple[FloatArray, FloatArray]:
-    x = d * t * t
-    small = np.abs(x) < 1e-4
-    c = np.empty_like(t)
-    sg = np.empty_like(t)
     if d > 0.0:
         r = math.sqrt(d)
-        ep = np.exp((s + r) * t)
-        em = np.exp((s - r) * t)
-        c[:] = 0.5 * (ep + em)
-        sg[:] = 0.5 * (ep - em) / r if r > 0 else t
-    elif d < 0.0:
+        return e * math.cosh(r * t), e * math.sinh(r * t) / r
+    if d < 0.0:
         w = math.sqrt(-d)
-        e = np.exp(s * t)
-        c[:] = e * np.cos(w * t)
-        sg[:] = e * np.sin(w * t) / w
-    if d == 0.0 or np.any(small):
-        xs = x[small] if d != 0.0 else x
-        ts = t[small] if d != 0.0 else t
-        e = np.exp(s * ts)
-        cs = e * (1.0 + xs * (0.5 + xs * (1.0 / 24.0 + xs / 720.0)))
-        ss = e * ts * (1.0 + xs * (1.0 / 6.0 + xs * (1.0 / 120.0 + xs / 5040.0)))
-        if d == 0.0:
-            c[:], sg[:] = cs, ss
-        else:
-            c[small], sg[small] = cs, ss
-    return c, sg
+        return e * math.cos(w * t), e * math.sin(w * t) / w
+    return e, e * t
