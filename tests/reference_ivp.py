@@ -27,7 +27,7 @@ class Machine:
 def _rhs(m: Machine, mode: str):
     # x = [th1, th3, w1, w3, th2]
     def f(t, x):
-        th1, th3, w1, w3, th2 = x
+        _, th3, w1, w3, th2 = x
         d = th2 - th3
         if mode in ("ENGAGED", "RELEASED"):
             slip = w1 - w3
@@ -62,17 +62,17 @@ def simulate(m: Machine, x0, commands, sample_times, *, rtol=1e-10, atol=1e-12):
     def run(mode, t_a, t_b, x):
         evs = []
         if mode == "HELD":
-            e = lambda t, x: x[4] - x[1]  # noqa: E731
+            e = lambda t, x: x[4] - x[1]
             e.terminal, e.direction = True, -1
             evs = [e]
         elif mode == "RELEASED":
-            e = lambda t, x: x[1] - x[4]  # noqa: E731
+            e = lambda t, x: x[1] - x[4]
             e.terminal, e.direction = True, -1
             evs = [e]
         elif mode == "FREE":
-            e1 = lambda t, x: x[3]  # noqa: E731
+            e1 = lambda t, x: x[3]
             e1.terminal, e1.direction = True, -1
-            e2 = lambda t, x: x[2] - x[3]  # noqa: E731
+            e2 = lambda t, x: x[2] - x[3]
             e2.terminal, e2.direction = True, -1
             evs = [e1, e2]
         sel = (ts >= t_a) & (ts < t_b)

@@ -11,8 +11,9 @@ import csv
 import json
 import math
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence, TextIO
+from typing import Any, TextIO
 
 from .model import Mode, Parameters, load_config
 from .model.paper import hysteresis_run, switch_time_runs, table2, table3
@@ -38,7 +39,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
                         "rel_diff": r.rel_diff} for r in t3],
         }))
     else:
-        print("Table 2: first-period error norm ||y - Tout|| (b = %.1f N*m*s/rad)" % p.damping_rate)
+        print(f"Table 2: first-period error norm ||y - Tout|| (b = {p.damping_rate:.1f} N*m*s/rad)")
         print(f"{'on [% of period]':>17} {'ours':>12} {'paper':>10} {'rel. diff':>10}")
         for r in t2:
             print(f"{r.on_percent:17.1f} {r.error_norm:12.4f} {r.paper:10.4f} {r.rel_diff:+10.2e}")

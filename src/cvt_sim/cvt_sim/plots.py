@@ -7,10 +7,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from .model.paper import Table3Row  # noqa: E402
-from .model.plant import Samples  # noqa: E402
+from .model.paper import Table3Row
+from .model.plant import Samples
 
 
 def figure5(samples: Samples, load_torque: float, path: Path) -> Path:

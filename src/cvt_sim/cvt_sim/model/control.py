@@ -9,7 +9,7 @@ leave it untouched.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 from scipy.optimize import brentq, minimize_scalar
 

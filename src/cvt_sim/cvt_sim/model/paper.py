@@ -83,7 +83,8 @@ class Table3Row:
 def percent_grid(step: float = GRID_STEP_PERCENT,
                  lo_hi: tuple[float, float] = GRID_RANGE_PERCENT) -> FloatArray:
     n = round((lo_hi[1] - lo_hi[0]) / step)
-    return lo_hi[0] + step * np.arange(n + 1)
+    grid: FloatArray = lo_hi[0] + step * np.arange(n + 1, dtype=float)
+    return grid
 
 
 def table3(params: Parameters | None = None, *, zetas: tuple[float, ...] | None = None) -> list[Table3Row]:

@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 
@@ -64,19 +65,24 @@ def _fmt(x: float) -> str:
     return repr(x)
 
 
-_POS = {"low": 0.0, "low_inclusive": False}
-_NONNEG = {"low": 0.0}
+def _positive(name: str, unit: str, description: str) -> FieldSpec:
+    return FieldSpec(name, unit, description, low=0.0, low_inclusive=False)
+
+
+def _nonnegative(name: str, unit: str, description: str) -> FieldSpec:
+    return FieldSpec(name, unit, description, low=0.0)
+
 
 FIELDS: tuple[FieldSpec, ...] = (
-    FieldSpec("flywheel_inertia", "kg*m^2", "I1, flywheel and clutch", **_POS),
-    FieldSpec("output_inertia", "kg*m^2", "I3, drive train and vehicle", **_POS),
-    FieldSpec("spring_rate", "N*m/rad", "k, torsional spring", **_POS),
-    FieldSpec("damping_rate", "N*m*s/rad", "b, spring damper", **_NONNEG),
-    FieldSpec("max_spring_torque", "N*m", "spring capacity", **_POS),
+    _positive("flywheel_inertia", "kg*m^2", "I1, flywheel and clutch"),
+    _positive("output_inertia", "kg*m^2", "I3, drive train and vehicle"),
+    _positive("spring_rate", "N*m/rad", "k, torsional spring"),
+    _nonnegative("damping_rate", "N*m*s/rad", "b, spring damper"),
+    _positive("max_spring_torque", "N*m", "spring capacity"),
     FieldSpec("pwm_period", "s", "switching period", low=0.0, high=10.0, low_inclusive=False),
     FieldSpec("load_torque", "N*m", "Tout, load on the output shaft"),
     FieldSpec("input_torque", "N*m", "Tin, torque on the flywheel"),
-    FieldSpec("initial_flywheel_speed", "rad/s", "omega1(0)", **_NONNEG),
+    _nonnegative("initial_flywheel_speed", "rad/s", "omega1(0)"),
     FieldSpec("initial_output_speed", "rad/s", "omega3(0)"),
     FieldSpec("initial_flywheel_angle", "rad", "theta1(0)"),
     FieldSpec("initial_output_angle", "rad", "theta3(0)"),
@@ -99,7 +105,8 @@ def _model_section(doc: Any, source: str) -> Mapping[str, Any]:
         node = doc["/**"]
         if not isinstance(node, Mapping) or not isinstance(node.get("ros__parameters"), Mapping):
             raise ValueError(f"{source}: '/**' must hold a 'ros__parameters' mapping")
-        return node["ros__parameters"]
+        params: Mapping[str, Any] = node["ros__parameters"]
+        return params
     return doc
 
 
@@ -175,7 +182,7 @@ class Parameters:
     def to_yaml(self, *, ros: bool = True) -> str:
         body = self.as_dict()
         doc: dict[str, Any] = {"/**": {"ros__parameters": body}} if ros else body
-        return yaml.safe_dump(doc, sort_keys=False)
+        return str(yaml.safe_dump(doc, sort_keys=False))
 
 
 def load_config(path: str | Path) -> Parameters:

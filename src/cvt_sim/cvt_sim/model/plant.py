@@ -21,20 +21,35 @@ running balance.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import brentq
 
+from . import speculative
 from .commands import PwmCommand
 from .energy import EnergyLedger, StoredEnergy, stored_energy
 from .modes import (
-    MODE_DYNAMICS, N_AUG, N_STATE, TH1, TH2, TH3, TIN, TOUT, W1, W3,
-    Actuator, Dynamics, FloatArray, Mode, omega2_row, system_matrix,
+    MODE_DYNAMICS,
+    N_AUG,
+    N_STATE,
+    TH1,
+    TH2,
+    TH3,
+    TIN,
+    TOUT,
+    W1,
+    W3,
+    Actuator,
+    Dynamics,
+    FloatArray,
+    Mode,
+    omega2_row,
+    system_matrix,
 )
 from .params import FIELD_BY_NAME, Parameters
-from . import speculative
 from .propagator import ModePropagator
 
 # Root-finding tolerance on segment-local time [s] (the requirement is 1e-9 s).
@@ -43,8 +58,10 @@ EVENT_XTOL = 1e-13
 ROUNDING = 1e-12
 # Longest exactly propagated piece; longer spans are chained (keeps t^j terms small).
 MAX_SEGMENT = 1.0
-# Mode changes allowed within one advance before the plant declares chattering.
-MAX_EVENTS_PER_PERIOD = 1000
+# State events in a row at one instant (within 1e-12 s) before the plant
+# declares Zeno chattering; a ratchet rattling at a high but finite rate
+# (an undamped stiff spring) is physics and runs on.
+MAX_EVENTS_AT_ONE_INSTANT = 64
 
 
 class ModeChange(NamedTuple):
@@ -94,7 +111,7 @@ class Samples:
 class PeriodReport(NamedTuple):
     """Exact figures of one closed PWM period."""
 
-    index: int
+    period_index: int
     start: float            # [s]
     duration: float         # [s]
     command: PwmCommand     # what was applied
@@ -268,7 +285,7 @@ class Plant:
     def reset(self, command: PwmCommand | None = None) -> None:
         """Back to the parameters' initial state at t = 0, period 0."""
         p = self.params
-        self.time = 0.0
+        self.offset = 0.0  # time since the period start [s]: the exact coordinate of switching
         self.state = np.array([
             p.initial_flywheel_angle, p.initial_output_angle, p.initial_flywheel_speed,
             p.initial_output_speed, p.initial_spring_input_angle,
@@ -307,7 +324,7 @@ class Plant:
         """
         trial = self.clone()
         trial.period_start_ns = round(trial.time * 1e9)
-        trial.time = trial.period_start
+        trial.offset = 0.0
         trial._acc = _PeriodAccumulator(trial.time, trial.stored())
         trial._events_this_period = 0
         return trial.run_periods([command]).periods[0]
@@ -323,7 +340,7 @@ class Plant:
         tables = self._tables[Mode.ENGAGED if actuator is Actuator.CLUTCH else Mode.BRAKED]
         hy = (tables.op @ self._z()).reshape(-1, tables.prop.n_basis)[N_AUG + _COL_Y].tolist()
         basis = tables.prop.basis
-        return lambda t: math.fsum(a * b for a, b in zip(hy, basis(t)))
+        return lambda t: math.fsum(a * b for a, b in zip(hy, basis(t), strict=True))
 
     def set_state(self, state: FloatArray, *, time: float | None = None) -> None:
         """Overwrite the state x = [theta1, theta3, omega1, omega3, theta2] (e.g. from a measurement)."""
@@ -363,6 +380,15 @@ class Plant:
     @property
     def period_start(self) -> float:
         return self.period_start_ns / 1e9
+
+    @property
+    def time(self) -> float:
+        """Simulated time [s]: the period start (integer ns) plus the offset within it."""
+        return self.period_start_ns / 1e9 + self.offset
+
+    @time.setter
+    def time(self, value: float) -> None:
+        self.offset = float(value) - self.period_start_ns / 1e9
 
     @property
     def period_end(self) -> float:
@@ -440,19 +466,25 @@ class Plant:
         return AdvanceResult(self._rows_to_samples(sink), self._changes, self._periods)
 
     def _advance(self, t_end: float, ts: FloatArray, cursor: int, sink: "_SampleSink") -> int:
+        # Breakpoints are offsets within the period, so an on-time is applied
+        # exactly however large the absolute time has grown.
         while True:
-            bp = min(t_end, self.period_end)
-            if self._actuator_on() and self.time < self.switch_time:
-                bp = min(bp, self.switch_time)
-            while self.time < bp:
+            cmd = self.command
+            length = cmd.period_ns / 1e9
+            end_ns = round(t_end * 1e9)
+            end_off = (end_ns - self.period_start_ns) / 1e9 if end_ns / 1e9 == t_end else t_end - self.period_start
+            bp = min(end_off, length)
+            if self._actuator_on() and self.offset < cmd.on_time:
+                bp = min(bp, cmd.on_time)
+            while self.offset < bp:
                 cursor = self._propagate(bp, ts, cursor, sink)
-            if self.time >= self.period_end:
+            if self.offset >= length:
                 self._close_period()
                 continue
-            if self.command.actuator is not Actuator.NONE and self.time == self.switch_time \
-                    and self.command.on_time < self.command.period and self._mode_is_actuated():
+            if cmd.actuator is not Actuator.NONE and self.offset == cmd.on_time \
+                    and cmd.on_time < cmd.period and self._mode_is_actuated():
                 self._set_mode(self._resolve_mode(False), "switch_off")
-            if self.time >= t_end:
+            if self.offset >= end_off:
                 return cursor
 
     def _sample_now(self, times: FloatArray, sink: "_SampleSink") -> None:
@@ -465,7 +497,7 @@ class Plant:
 
     def _apply_now(self, cmd: PwmCommand) -> None:
         """Start the current period over with ``cmd`` (only at a period start)."""
-        if self.time != self.period_start:
+        if self.offset != 0.0:
             self.set_command(cmd)
             return
         self.command = cmd
@@ -475,7 +507,7 @@ class Plant:
     # -- internals -------------------------------------------------------------------
     def _actuator_on(self) -> bool:
         c = self.command
-        return c.actuator is not Actuator.NONE and self.time < self.period_start + c.on_time
+        return c.actuator is not Actuator.NONE and self.offset < c.on_time
 
     def _mode_is_actuated(self) -> bool:
         return self.mode in (Mode.ENGAGED, Mode.BRAKED, Mode.STALLED)
@@ -520,12 +552,12 @@ class Plant:
     def _close_period(self) -> None:
         acc = self._acc
         cmd = self.command
-        dur = self.time - acc.start
+        dur = self.offset
         ref = cmd.torque_reference
         err_sq = acc.int_y2 - 2.0 * ref * acc.int_y + ref * ref * dur
         now = self.stored()
         self._periods.append(PeriodReport(
-            index=self.period_index, start=acc.start, duration=dur, command=cmd,
+            period_index=self.period_index, start=acc.start, duration=dur, command=cmd,
             integral_torque=acc.int_y, integral_torque_sq=acc.int_y2,
             peak_torque=acc.peak, min_torque=acc.low, tracking_error=math.sqrt(max(err_sq, 0.0)),
             input_work=acc.input_work, load_work=acc.load_work, dissipated=acc.dissipated,
@@ -533,6 +565,7 @@ class Plant:
         ))
         self.period_index += 1
         self.period_start_ns += self.command.period_ns
+        self.offset = 0.0
         self._events_this_period = 0
         if self.pending is not None:
             self.command = self.pending
@@ -551,7 +584,7 @@ class Plant:
                        spring_torque=v[:, o + _COL_Y].copy(),
                        damper_torque=self.params.damping_rate * v[:, o + _COL_SLIP])
 
-    def _propagate(self, t_target: float, ts: FloatArray, cursor: int, out: "_SampleSink") -> int:
+    def _propagate(self, off_target: float, ts: FloatArray, cursor: int, out: "_SampleSink") -> int:
         """One exact piece in the current mode, stopping at the first state event.
 
         A single basis evaluation serves the event scan, the quadrature of the
@@ -561,7 +594,8 @@ class Plant:
         tables = self._tables[self.mode]
         prop = tables.prop
         t0 = self.time
-        tau = min(t_target - t0, MAX_SEGMENT, prop.max_span)
+        off0 = self.offset
+        tau = min(off_target - off0, MAX_SEGMENT, prop.max_span)
         z = self._zbuf
         z[:N_STATE] = self.state
         z[TIN] = self.input_torque
@@ -591,7 +625,7 @@ class Plant:
             y_n = v[o + _COL_Y, ng:ng + nn]
             s_n = v[o + _COL_SLIP, ng:ng + nn]
             z_end = v[:N_STATE, ng - 1]
-            seg_end = t0 + tau if tau < t_target - t0 else t_target
+            off_end = off0 + tau if tau < off_target - off0 else off_target
             ys, yds = v[o + _COL_Y, :ng], v[o + _COL_YD, :ng]
         else:
             nodes, weights = prop.gauss_nodes(tau_end)
@@ -600,12 +634,12 @@ class Plant:
                 vn[:, -1] = v[:, 0]  # a zero-length piece changes nothing
             y_n, s_n = vn[o + _COL_Y, :-1], vn[o + _COL_SLIP, :-1]
             z_end = vn[:N_STATE, -1]
-            seg_end = t0 + tau_end
+            off_end = off0 + tau_end
             keep = grid < tau_end
             ys = np.append(v[o + _COL_Y, :ng][keep], vn[o + _COL_Y, -1])
             yds = np.append(v[o + _COL_YD, :ng][keep], vn[o + _COL_YD, -1])
             grid = np.append(grid[keep], tau_end)
-            stop = int(ts.searchsorted(seg_end))
+            stop = int(ts.searchsorted(self.period_start + off_end))
 
         if stop > cursor:  # samples inside [t0, seg_end)
             rows = v[:_N_COMMON, ng + nn:ng + nn + stop - cursor]
@@ -633,14 +667,14 @@ class Plant:
         self._extrema(prop, hz[o + _COL_Y], hz[o + _COL_YD], grid, ys, yds, acc)
 
         self.state = z_end.copy()
-        self.time = seg_end
+        self.offset = off_end
         if self.mode is Mode.STALLED:
             self.state[W1] = 0.0  # held at rest exactly (the basis sum rounds)
         if event is not None:
-            self._events_this_period += 1
-            if self._events_this_period > MAX_EVENTS_PER_PERIOD:
-                raise RuntimeError(f"mode chattering: more than {MAX_EVENTS_PER_PERIOD} events "
-                                   f"in period {self.period_index} at t = {self.time!r}")
+            self._events_this_period = self._events_this_period + 1 if tau_end < 1e-12 else 0
+            if self._events_this_period > MAX_EVENTS_AT_ONE_INSTANT:
+                raise RuntimeError(f"Zeno chattering: {MAX_EVENTS_AT_ONE_INSTANT} state events at "
+                                   f"t = {self.time!r} s in mode {self.mode.name}")
             if event.target is Mode.FREE or self.mode is Mode.FREE:
                 self.state[TH2] = self.state[TH3]  # FREE holds delta = 0 exactly
             if event.target is Mode.STALLED:
@@ -656,7 +690,7 @@ class Plant:
         n = max(1, math.ceil(tau * prop.rate / 0.5))
         if n == 1:
             return np.array((0.0, tau))
-        g = np.arange(n + 1) * (tau / n)
+        g: FloatArray = np.arange(n + 1, dtype=float) * (tau / n)
         g[-1] = tau
         return g
 
@@ -680,11 +714,17 @@ class Plant:
         gd = gd_arr.tolist()
         if g[0] < -g_tol or (abs(g[0]) <= g_tol and gd[0] < -gd_tol):
             return 0.0  # inconsistent on entry: the one-way device acts at once
-        if g[0] <= g_tol:
-            g[0] = g_tol  # at the boundary, moving inwards (or still): the start counts as inside
+        at_boundary = g[0] <= g_tol  # entered at its own boundary, moving inwards (or still)
         for i in range(len(g) - 1):
             a, b = float(grid[i]), float(grid[i + 1])
             if g[i + 1] < 0.0:
+                if i == 0 and at_boundary:
+                    # Off the boundary and back within one scan step: the crossing
+                    # follows the maximum in between, if g gets above zero at all.
+                    tm = _bracketed_root(gdf, a, b)
+                    if tm is not None and tm > a and gf(tm) > 0.0:
+                        return _root_past(gf, tm, b)
+                    return a
                 return _root_past(gf, a, b) if g[i] > 0.0 else a
             if gd[i] < 0.0 < gd[i + 1]:
                 # A dip between scan points: does its minimum go below zero?

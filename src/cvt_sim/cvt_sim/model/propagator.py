@@ -53,7 +53,7 @@ class ModePropagator:
         n = m.shape[0]
         self.matrix = m
         # Balancing improves the accuracy of the Schur form of badly scaled M.
-        mb, (scale, perm) = sla.matrix_balance(m, permute=False, separate=True)
+        mb, (scale, _perm) = sla.matrix_balance(m, permute=False, separate=True)
         eig = np.linalg.eigvals(mb)
         mags = np.sort(np.abs(eig))
         n_zero = self._count_zero(mags, float(np.max(np.abs(mb))) if mb.size else 1.0)

@@ -23,13 +23,16 @@ from .modes import N_AUG, N_STATE, TH1, TH2, TH3, W1, W3, Actuator, FloatArray, 
 from .propagator import _GL_UNIT_W, _GL_UNIT_X
 
 if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from .commands import PwmCommand
     from .plant import Plant, _SampleSink
 
 BLOCK_MIN, BLOCK_MAX = 4, 256
 _SCAN = 0.5  # the sequential path's two-point scan bound on rate * tau
 
 
-def eligible(commands: list, start: int, limit: int) -> int:
+def eligible(commands: "Sequence[PwmCommand]", start: int, limit: int) -> int:
     """How many commands from ``start`` (at most ``limit``) fit the pattern."""
     first = commands[start]
     pns = first.period_ns
@@ -41,7 +44,7 @@ def eligible(commands: list, start: int, limit: int) -> int:
     return n
 
 
-def run_block(plant: "Plant", commands: list, ts: FloatArray, cursor: int,
+def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, cursor: int,
               sink: "_SampleSink") -> tuple[int, int]:
     """Run as many of ``commands`` as pass the checks; returns (accepted, cursor).
 
@@ -50,7 +53,14 @@ def run_block(plant: "Plant", commands: list, ts: FloatArray, cursor: int,
     """
     from .energy import StoredEnergy
     from .plant import (
-        _COL_SLIP, _COL_W2, _COL_Y, _COL_YD, _N_COMMON, ModeChange, PeriodReport, _bracketed_root,
+        _COL_SLIP,
+        _COL_W2,
+        _COL_Y,
+        _COL_YD,
+        _N_COMMON,
+        ModeChange,
+        PeriodReport,
+        _bracketed_root,
         _PeriodAccumulator,
     )
 
@@ -125,7 +135,7 @@ def run_block(plant: "Plant", commands: list, ts: FloatArray, cursor: int,
         ends1 = z1 @ tables.full[:, [o + _COL_Y, o + _COL_YD]]
         peak = np.maximum(ends0[:, 0], ends1[:, 0])
         low = np.minimum(ends0[:, 0], ends1[:, 0])
-        for i in np.flatnonzero(ends0[:, 1] * ends1[:, 1] < 0.0):
+        for i in np.flatnonzero(ends0[:, 1] * ends1[:, 1] < 0.0).tolist():
             hd, hy = hz[i, o + _COL_YD], hz[i, o + _COL_Y]
             tm = _bracketed_root(lambda t: float(np.dot(prop.basis(t), hd)), 0.0, float(tau[i]))
             if tm is not None:
@@ -217,7 +227,7 @@ def run_block(plant: "Plant", commands: list, ts: FloatArray, cursor: int,
     acc.mode_changes = 1
     plant._acc = acc
     plant.state = z[n, :N_STATE].copy()
-    plant.time = float(starts[n])
+    plant.offset = 0.0
     plant.mode = Mode.ENGAGED
     plant._events_this_period = 0
     return n, cursor

@@ -1,0 +1,36 @@
+"""PWM commands: validation of duty, on-time, period and actuator."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from cvt_sim.model import Actuator, PwmCommand
+
+
+def test_duty_and_on_time() -> None:
+    c = PwmCommand.from_duty(Actuator.CLUTCH, 0.006, 0.05, 600.0)
+    assert c.on_time == pytest.approx(0.0003) and c.duty == pytest.approx(0.006)
+    assert c.period_ns == 50_000_000
+
+
+@pytest.mark.parametrize("duty", [-0.01, 1.01, math.nan, math.inf])
+def test_duty_outside_unit_interval(duty: float) -> None:
+    with pytest.raises(ValueError, match=r"duty = .* is out of range: allowed \[0, 1\]"):
+        PwmCommand.from_duty(Actuator.CLUTCH, duty, 0.05)
+
+
+@pytest.mark.parametrize("period", [0.0, -0.05, math.nan])
+def test_period_must_be_positive(period: float) -> None:
+    with pytest.raises(ValueError, match=r"pwm_period = .* is out of range"):
+        PwmCommand(Actuator.CLUTCH, 0.0, period)
+
+
+def test_on_time_beyond_period_and_unknown_actuator() -> None:
+    with pytest.raises(ValueError, match=r"on_time = 0.06 is out of range: allowed \[0, period = 0.05\]"):
+        PwmCommand(Actuator.CLUTCH, 0.06, 0.05)
+    with pytest.raises(ValueError, match="actuator = 7 is not allowed"):
+        PwmCommand(7, 0.0, 0.05)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="torque_reference"):
+        PwmCommand(Actuator.BRAKE, 0.0, 0.05, math.nan)

@@ -1,0 +1,104 @@
+"""Plant behaviour: switch placement, command timing, sampling, and two engines agreeing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cvt_sim.model import Actuator, Mode, Parameters, Plant, PwmCommand, sample_grid
+from reference_ivp import Machine, simulate
+
+
+def test_command_takes_effect_at_the_next_period_boundary() -> None:
+    plant = Plant()
+    plant.advance_to(0.02)
+    plant.set_command(PwmCommand(Actuator.CLUTCH, 0.0003, 0.05, 600.0))
+    res = plant.advance_to(0.12)
+    on = [c for c in res.mode_changes if c.mode is Mode.ENGAGED]
+    off = [c for c in res.mode_changes if c.cause == "switch_off"]
+    assert [c.time for c in on] == [0.05, 0.1]          # kept every period, like a hardware timer
+    assert [c.time for c in off] == [0.05 + 0.0003, 0.1 + 0.0003]
+
+
+def test_stepping_in_small_increments_changes_nothing() -> None:
+    # A real-time plant advances 1 ms at a time; the result must not depend on it.
+    cmds = [PwmCommand(Actuator.CLUTCH, 0.0003, 0.05, 600.0), PwmCommand(Actuator.CLUTCH, 0.00001, 0.05, 600.0)]
+    a = Plant()
+    ra = a.run_periods(cmds, 0.001)
+    b = Plant(command=cmds[0])
+    b.set_command(cmds[1])
+    rows, reports = [], []
+    for t in sample_grid(0.0, 0.1, 0.001):
+        rows.append(b.sample().state[0])
+        reports += b.advance_to(t + 0.001).periods
+    x = np.array(rows)
+    # Composing 100 exact 1 ms steps rounds a little differently, nothing more.
+    assert np.max(np.abs(x - ra.samples.state) / (1.0 + np.abs(ra.samples.state))) < 1e-10
+    assert [r.tracking_error for r in reports] == pytest.approx([r.tracking_error for r in ra.periods], rel=1e-9)
+
+
+def test_samples_at_arbitrary_times_are_exact() -> None:
+    plant = Plant()
+    cmd = PwmCommand(Actuator.CLUTCH, 0.0003, 0.05, 600.0)
+    plant.set_command(cmd)
+    plant._apply_now(cmd)
+    times = np.sort(np.random.default_rng(0).uniform(0.0, 0.05, 50))
+    s = plant.advance_to(0.05, times)
+    ref, _ = simulate(Machine(), [0, 0, 2100.0, 0, 0], [("clutch", 0.0003, 0.05)], times, rtol=1e-12, atol=1e-14)
+    assert np.allclose(s.samples.state, ref, rtol=1e-9, atol=1e-9)
+    assert np.all(s.samples.mode[times < 0.0003] == Mode.ENGAGED)
+    assert np.all(s.samples.mode[times >= 0.0003] == Mode.HELD)
+
+
+def test_agrees_with_solve_ivp_over_mixed_periods() -> None:
+    cmds = [("clutch", 0.0003, 0.05)] + [("clutch", 0.00001, 0.05)] * 5 + [("none", 0.0, 0.05)] * 3 + \
+        [("brake", 0.001, 0.05)] * 3
+    ts = sample_grid(0.0, 0.6, 0.001)
+    ref, _ = simulate(Machine(), [0, 0, 2100.0, 0, 0], cmds, ts)
+    plant = Plant()
+    res = plant.run_periods([PwmCommand(Actuator[a.upper()], o, p, 600.0) for a, o, p in cmds], 0.001)
+    scale = 1.0 + np.abs(ref)
+    assert np.nanmax(np.abs(res.samples.state - ref) / scale) < 1e-8
+
+
+def test_batched_periods_equal_sequential() -> None:
+    p = Parameters(load_torque=550.0, input_torque=100.0)
+    rng = np.random.default_rng(5)
+    cmds = [PwmCommand(Actuator.CLUTCH, float(rng.uniform(4e-6, 2e-5)), 0.05, 600.0) for _ in range(200)]
+    cmds[0] = PwmCommand(Actuator.CLUTCH, 0.0003, 0.05, 600.0)
+    batched = Plant(p)
+    rb = batched.run_periods(cmds, 0.001)
+    seq = Plant(p)
+    reports, changes, samples = [], [], []
+    for c in cmds:  # one at a time: never batched
+        r = seq.run_periods([c], 0.001)
+        reports += r.periods
+        changes += r.mode_changes
+        samples.append(r.samples.state)
+    assert np.allclose(rb.samples.state, np.concatenate(samples), rtol=1e-11, atol=1e-11)
+    assert [(c.time, c.mode, c.cause) for c in rb.mode_changes] == [(c.time, c.mode, c.cause) for c in changes]
+    for a, b in zip(rb.periods, reports, strict=True):
+        assert a.period_index == b.period_index and a.start == b.start and a.mode_changes == b.mode_changes
+        assert a.integral_torque_sq == pytest.approx(b.integral_torque_sq, rel=1e-10)
+        assert a.peak_torque == pytest.approx(b.peak_torque, rel=1e-10)
+        assert a.dissipated == pytest.approx(b.dissipated, rel=1e-10)
+    assert np.allclose(batched.state, seq.state, rtol=1e-12)
+
+
+def test_predict_period_leaves_the_plant_alone() -> None:
+    plant = Plant()
+    before = plant.state.copy()
+    rep = plant.predict_period(PwmCommand(Actuator.CLUTCH, 0.0003, 0.05, 600.0))
+    assert rep.tracking_error == pytest.approx(6.1497, abs=1e-3)
+    assert np.array_equal(plant.state, before) and plant.time == 0.0
+
+
+def test_never_nan_in_extreme_but_valid_settings() -> None:
+    p = Parameters(spring_rate=1e7, damping_rate=0.0, output_inertia=1e-3, flywheel_inertia=1e-3)
+    plant = Plant(p)
+    res = plant.run_periods([PwmCommand(Actuator.CLUTCH, 0.01, 0.05, 600.0)] * 5, 0.001)
+    assert np.all(np.isfinite(res.samples.state)) and np.all(np.isfinite(res.samples.spring_torque))
+    assert np.all(res.samples.state[:, 2] >= 0.0)
+    # Undamped, the ratchet rattles (many stall/unstall events) but energy is kept.
+    assert len(res.mode_changes) > 100
+    assert abs(plant.ledger.relative_residual(plant.stored())) < 1e-9

@@ -1,0 +1,37 @@
+"""ruff on the project and mypy --strict on the model core run as tests."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT
+
+PKG = ROOT / "src" / "cvt_sim"
+
+
+def _run(*cmd: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
+
+
+@pytest.mark.skipif(shutil.which("ruff") is None, reason="ruff is installed by launch_scripts/setup")
+def test_ruff() -> None:
+    r = _run("ruff", "check", "src", "tests", "launch_scripts")
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_mypy_strict_on_the_model_core() -> None:
+    r = _run(sys.executable, "-m", "mypy", "--strict", "--no-incremental", "--cache-dir=/dev/null",
+             str(PKG / "cvt_sim" / "model"))
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_the_model_core_imports_no_ros() -> None:
+    code = ("import sys, cvt_sim.model, cvt_sim.model.paper, cvt_sim.model.scenario; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py', 'std_msgs')]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = _run(sys.executable, "-c", code)
+    assert r.returncode == 0, r.stdout + r.stderr
