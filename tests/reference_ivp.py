@@ -53,13 +53,12 @@ def simulate(m: Machine, x0, commands, sample_times, *, rtol=1e-10, atol=1e-12):
     Returns (samples at sample_times (n, 5), list of (time, mode) changes).
     """
     x = np.array(x0, dtype=float)
-    t = 0.0
     out = np.full((len(sample_times), 5), np.nan)
     ts = np.asarray(sample_times)
-    changes = []
-    mode = None
+    changes: list[tuple[float, str]] = []
 
-    def run(mode, t_a, t_b, x):
+    def run(mode, t_a, tau, x):
+        """Integrate one piece in local time [0, tau] (exact durations), from absolute t_a."""
         evs = []
         if mode == "HELD":
             e = lambda t, x: x[4] - x[1]
@@ -75,39 +74,80 @@ def simulate(m: Machine, x0, commands, sample_times, *, rtol=1e-10, atol=1e-12):
             e2 = lambda t, x: x[2] - x[3]
             e2.terminal, e2.direction = True, -1
             evs = [e1, e2]
-        sel = (ts >= t_a) & (ts < t_b)
-        sol = solve_ivp(_rhs(m, mode), (t_a, t_b), x, method="DOP853", rtol=rtol, atol=atol,
+        sol = solve_ivp(_rhs(m, mode), (0.0, tau), x, method="DOP853", rtol=rtol, atol=atol,
                         events=evs or None, dense_output=True)
-        t_end = sol.t[-1]
+        tau_end = sol.t[-1]
         hit = None
         if sol.status == 1:
             for i, te in enumerate(sol.t_events):
                 if len(te):
                     hit = i
-        sel &= ts < t_end
+        sel = (ts >= t_a) & (ts - t_a < tau_end)
         if np.any(sel):
-            out[sel] = sol.sol(ts[sel]).T
-        return t_end, sol.y[:, -1].copy(), hit
+            out[sel] = sol.sol(ts[sel] - t_a).T
+        return tau_end, sol.y[:, -1].copy(), hit
 
+    t_ns = 0
     for actuator, on_time, period in commands:
-        t_p0, t_pe = t, t + period
+        t_p0 = t_ns / 1e9  # period starts on the nanosecond grid, as the plant's
+        t_ns += round(period * 1e9)
+        length = t_ns / 1e9 - t_p0
+        off = 0.0  # offset within the period
         if actuator != "none" and on_time > 0:
             mode = "ENGAGED" if actuator == "clutch" else "BRAKED"
-            changes.append((t, mode))
-            t, x, _ = run(mode, t, t_p0 + on_time, x)
+            changes.append((t_p0, mode))
+            _, x, _ = run(mode, t_p0, on_time, x)
+            off = on_time
         mode = _off_mode(x)
         if mode == "FREE":
             x[4] = x[1]
-        changes.append((t, mode))
-        while t < t_pe:
-            t_new, x, hit = run(mode, t, t_pe, x)
+        changes.append((t_p0 + off, mode))
+        while off < length:
+            tau_end, x, hit = run(mode, t_p0 + off, length - off, x)
+            off += tau_end
             if hit is not None:
                 if mode == "FREE":
                     mode = "HELD" if hit == 0 else "RELEASED"
                 else:
                     mode = "FREE"
                 x[4] = x[1]
-                changes.append((t_new, mode))
-            t = t_new
-        t = t_pe
+                changes.append((t_p0 + off, mode))
+            else:
+                off = length
     return out, changes
+
+
+def _matrix(m: Machine, mode: str) -> np.ndarray:
+    """MODEL.md's A with the torques as constant states, z = [x, Tin, Tout] (written here, not imported)."""
+    i1, i3, k, b = m.i1, m.i3, m.k, m.b
+    a = np.zeros((7, 7))
+    a[0, 2] = a[1, 3] = 1.0
+    a[2, 5], a[3, 6] = 1.0 / i1, -1.0 / i3
+    if mode == "on":
+        a[2, 1:5] = [k / i1, -b / i1, b / i1, -k / i1]
+        a[3, 1:5] = [-k / i3, b / i3, -b / i3, k / i3]
+        a[4, 2] = 1.0
+    else:  # held by the ratchet
+        a[3, 1:5] = [-k / i3, 0.0, -b / i3, k / i3]
+    return a
+
+
+def expm_reference(m: Machine, x0, commands, sample_times):
+    """Clutch-pulse-then-HELD periods (no state events) by scipy's expm, piece by piece in local time."""
+    from scipy.linalg import expm
+
+    a_on, a_off = _matrix(m, "on"), _matrix(m, "off")
+    z = np.array([*x0, m.t_in, m.t_out], dtype=float)
+    ts = np.asarray(sample_times)
+    out = np.full((ts.size, 5), np.nan)
+    t_ns = 0
+    for _, on_time, period in commands:
+        t0 = t_ns / 1e9
+        t_ns += round(period * 1e9)
+        length = t_ns / 1e9 - t0
+        for a, lo, hi in ((a_on, 0.0, on_time), (a_off, on_time, length)):
+            sel = np.flatnonzero((ts - t0 >= lo) & (ts - t0 < hi))
+            for j in sel:
+                out[j] = (expm(a * (ts[j] - t0 - lo)) @ z)[:5]
+            z = expm(a * (hi - lo)) @ z
+    return out

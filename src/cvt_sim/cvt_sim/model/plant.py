@@ -62,6 +62,10 @@ MAX_SEGMENT = 1.0
 # declares Zeno chattering; a ratchet rattling at a high but finite rate
 # (an undamped stiff spring) is physics and runs on.
 MAX_EVENTS_AT_ONE_INSTANT = 64
+# When one-way devices flip back and forth at one instant (an excursion shorter
+# than double precision resolves), the mode is held this long [s] before the
+# next test: the switching resolution of the model.
+MIN_DWELL = 1e-9
 
 
 class ModeChange(NamedTuple):
@@ -338,9 +342,11 @@ class Plant:
         if actuator is Actuator.NONE:
             raise ValueError("actuator must be clutch or brake")
         tables = self._tables[Mode.ENGAGED if actuator is Actuator.CLUTCH else Mode.BRAKED]
-        hy = (tables.op @ self._z()).reshape(-1, tables.prop.n_basis)[N_AUG + _COL_Y].tolist()
+        z = self._z()
+        hy = (tables.op @ z).reshape(-1, tables.prop.n_basis)[N_AUG + _COL_Y].tolist()
+        y0 = float(tables.full[:, N_AUG + _COL_Y] @ z)
         basis = tables.prop.basis
-        return lambda t: math.fsum(a * b for a, b in zip(hy, basis(t), strict=True))
+        return lambda t: y0 + math.fsum(a * b for a, b in zip(hy, basis(t), strict=True))
 
     def set_state(self, state: FloatArray, *, time: float | None = None) -> None:
         """Overwrite the state x = [theta1, theta3, omega1, omega3, theta2] (e.g. from a measurement)."""
@@ -492,7 +498,7 @@ class Plant:
         z = self._z()
         hz = (tables.op @ z).reshape(-1, tables.prop.n_basis)
         rows = hz @ tables.prop.basis_rows(times - self.time)
-        rows[:, times == self.time] = (tables.full.T @ z)[:, None]
+        rows += (tables.full.T @ z)[:, None]
         sink.add(times, rows, int(self.mode))
 
     def _apply_now(self, cmd: PwmCommand) -> None:
@@ -584,7 +590,8 @@ class Plant:
                        spring_torque=v[:, o + _COL_Y].copy(),
                        damper_torque=self.params.damping_rate * v[:, o + _COL_SLIP])
 
-    def _propagate(self, off_target: float, ts: FloatArray, cursor: int, out: "_SampleSink") -> int:
+    def _propagate(self, off_target: float, ts: FloatArray, cursor: int, out: "_SampleSink",
+                   no_events: bool = False) -> int:
         """One exact piece in the current mode, stopping at the first state event.
 
         A single basis evaluation serves the event scan, the quadrature of the
@@ -600,24 +607,27 @@ class Plant:
         z[:N_STATE] = self.state
         z[TIN] = self.input_torque
         z[TOUT] = self.load_torque
-        hz = (tables.op @ z).reshape(-1, prop.n_basis)  # outputs x basis coefficients
+        hz = (tables.op @ z).reshape(-1, prop.n_basis)  # outputs x increment coefficients
+        base = tables.full.T @ z  # every output at the piece start, exactly
         grid = self._scan_grid(prop, tau)
         nodes, weights = prop.gauss_nodes(tau)
         stop = int(ts.searchsorted(t0 + tau))
         ng, nn = grid.shape[0], nodes.shape[0]
         v = hz @ prop.basis_rows(np.concatenate((grid, nodes, ts[cursor:stop] - t0)))
-        # At the piece start use z itself: exact, where the basis sum rounds
-        # (a snapped delta = 0 must read as 0, not 1e-13).
-        v[:, 0] = tables.full.T @ z
+        v += base[:, None]
         o = N_AUG
 
         tau_end, event = tau, None
-        if tables.events:
+        dwell = self._events_this_period >= 2  # a flip-flop at this instant: hold for MIN_DWELL
+        if dwell and not no_events and tau > MIN_DWELL:
+            return self._propagate(off0 + MIN_DWELL, ts, cursor, out, no_events=True)
+        if tables.events and not no_events:
             # Rounding scale of each output at the start: sum of |terms| of c . z.
             scale = tables.abs_full_t @ np.abs(z)
-        for ev in tables.events:
+        for ev in tables.events if not no_events else ():
             c = o + ev.col
-            t_hit = self._first_crossing(prop, hz[c], hz[c + 1], v[c, :ng], v[c + 1, :ng], grid,
+            t_hit = self._first_crossing(prop, float(base[c]), hz[c], float(base[c + 1]), hz[c + 1],
+                                         v[c, :ng], v[c + 1, :ng], grid,
                                          ROUNDING * float(scale[c]), ROUNDING * float(scale[c + 1]))
             if t_hit is not None and t_hit < tau_end:
                 tau_end, event = t_hit, ev
@@ -630,8 +640,7 @@ class Plant:
         else:
             nodes, weights = prop.gauss_nodes(tau_end)
             vn = hz @ prop.basis_rows(np.append(nodes, tau_end))
-            if tau_end == 0.0:
-                vn[:, -1] = v[:, 0]  # a zero-length piece changes nothing
+            vn += base[:, None]
             y_n, s_n = vn[o + _COL_Y, :-1], vn[o + _COL_SLIP, :-1]
             z_end = vn[:N_STATE, -1]
             off_end = off0 + tau_end
@@ -642,10 +651,7 @@ class Plant:
             stop = int(ts.searchsorted(self.period_start + off_end))
 
         if stop > cursor:  # samples inside [t0, seg_end)
-            rows = v[:_N_COMMON, ng + nn:ng + nn + stop - cursor]
-            if ts[cursor] == t0:
-                rows[:, 0] = v[:_N_COMMON, 0]  # exactly at the piece start: z itself
-            out.add(ts[cursor:stop], rows, int(self.mode))
+            out.add(ts[cursor:stop], v[:_N_COMMON, ng + nn:ng + nn + stop - cursor], int(self.mode))
             cursor = stop
 
         # Exact integrals over the piece (the Gauss rule is exact for these integrands).
@@ -664,13 +670,16 @@ class Plant:
         led.dissipated += diss
         led.input_work += w_in
         led.load_work += w_load
-        self._extrema(prop, hz[o + _COL_Y], hz[o + _COL_YD], grid, ys, yds, acc)
+        self._extrema(prop, float(base[o + _COL_Y]), hz[o + _COL_Y], float(base[o + _COL_YD]), hz[o + _COL_YD],
+                      grid, ys, yds, acc)
 
         self.state = z_end.copy()
         self.offset = off_end
         if self.mode is Mode.STALLED:
             self.state[W1] = 0.0  # held at rest exactly (the basis sum rounds)
-        if event is not None:
+        if event is None:
+            self._events_this_period = 0
+        else:
             self._events_this_period = self._events_this_period + 1 if tau_end < 1e-12 else 0
             if self._events_this_period > MAX_EVENTS_AT_ONE_INSTANT:
                 raise RuntimeError(f"Zeno chattering: {MAX_EVENTS_AT_ONE_INSTANT} state events at "
@@ -695,8 +704,9 @@ class Plant:
         return g
 
     @staticmethod
-    def _first_crossing(prop: ModePropagator, hg: FloatArray, hd: FloatArray, g_arr: FloatArray,
-                        gd_arr: FloatArray, grid: FloatArray, g_tol: float, gd_tol: float) -> float | None:
+    def _first_crossing(prop: ModePropagator, g0: float, hg: FloatArray, gd0: float, hd: FloatArray,
+                        g_arr: FloatArray, gd_arr: FloatArray, grid: FloatArray, g_tol: float,
+                        gd_tol: float) -> float | None:
         """First time in [0, tau] where g goes from >= 0 to < 0.
 
         At the start, values within rounding (``g_tol``, ``gd_tol``) of zero
@@ -705,10 +715,10 @@ class Plant:
         to leave at once.
         """
         def gf(t: float) -> float:
-            return float(np.dot(prop.basis(t), hg))
+            return g0 + float(np.dot(prop.basis(t), hg))
 
         def gdf(t: float) -> float:
-            return float(np.dot(prop.basis(t), hd))
+            return gd0 + float(np.dot(prop.basis(t), hd))
 
         g = g_arr.tolist()
         gd = gd_arr.tolist()
@@ -718,12 +728,26 @@ class Plant:
         for i in range(len(g) - 1):
             a, b = float(grid[i]), float(grid[i + 1])
             if g[i + 1] < 0.0:
+                if i == 0 and at_boundary and gd0 > gd_tol:
+                    # Heading inwards, yet out again by the next scan point: the
+                    # excursion is short; halve towards the start until inside.
+                    t_in = b
+                    for _ in range(80):
+                        t_in = a + 0.5 * (t_in - a)
+                        if gf(t_in) > 0.0:
+                            return _root_past(gf, t_in, b)
+                    return a
                 if i == 0 and at_boundary:
-                    # Off the boundary and back within one scan step: the crossing
-                    # follows the maximum in between, if g gets above zero at all.
-                    tm = _bracketed_root(gdf, a, b)
-                    if tm is not None and tm > a and gf(tm) > 0.0:
-                        return _root_past(gf, tm, b)
+                    # Off the boundary and back within one scan step? With dg/dt ~ 0
+                    # at the start its sign is rounding, so look inside the step.
+                    sub = [a + (b - a) * j / 16 for j in range(1, 17)]
+                    vals = [gf(t) for t in sub]
+                    top = max(range(16), key=vals.__getitem__)
+                    if vals[top] <= 0.0:
+                        return a
+                    for j in range(top + 1, 16):
+                        if vals[j] < 0.0:
+                            return _root_past(gf, sub[j - 1] if vals[j - 1] > 0.0 else sub[top], sub[j])
                     return a
                 return _root_past(gf, a, b) if g[i] > 0.0 else a
             if gd[i] < 0.0 < gd[i + 1]:
@@ -734,8 +758,8 @@ class Plant:
         return None
 
     @staticmethod
-    def _extrema(prop: ModePropagator, hy: FloatArray, hd: FloatArray, grid: FloatArray,
-                 y: FloatArray, yd: FloatArray, acc: _PeriodAccumulator) -> None:
+    def _extrema(prop: ModePropagator, y0: float, hy: FloatArray, yd0: float, hd: FloatArray,
+                 grid: FloatArray, y: FloatArray, yd: FloatArray, acc: _PeriodAccumulator) -> None:
         """Fold the exact max and min of y over the piece into ``acc``.
 
         Candidates are the scan points and the stationary points of y between
@@ -746,11 +770,11 @@ class Plant:
         ydl = yd.tolist()
         for i in range(len(ydl) - 1):
             if ydl[i] * ydl[i + 1] < 0.0:
-                tm = _bracketed_root(lambda t: float(np.dot(prop.basis(t), hd)), float(grid[i]),
+                tm = _bracketed_root(lambda t: yd0 + float(np.dot(prop.basis(t), hd)), float(grid[i]),
                                      float(grid[i + 1]))
                 if tm is None:
                     continue
-                val = float(np.dot(prop.basis(tm), hy))
+                val = y0 + float(np.dot(prop.basis(tm), hy))
                 hi, lo = max(hi, val), min(lo, val)
         if hi > acc.peak:
             acc.peak = hi

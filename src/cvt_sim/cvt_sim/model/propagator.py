@@ -1,19 +1,23 @@
-"""Exact propagation of one LTI mode: exp(M t) as a short sum of scalar functions.
+"""Exact propagation of one LTI mode, as increments over a short scalar basis.
 
-For the augmented matrix M of a mode, exp(M t) = sum_m f_m(t) G_m with
-fixed matrices G_m and a handful of scalar basis functions f_m:
+For the augmented matrix M of a mode, exp(M t) = I + sum_m d_m(t) G_m with
+fixed matrices G_m and a handful of scalar functions d_m, each zero at t=0:
 
-- t^j / j!  for the nilpotent part (the zero eigenvalues: rigid-body motion
-  and the constant torques), j below its nilpotency index;
-- e^{s t} c(t), e^{s t} sigma(t) for the (at most two) nonzero eigenvalues
-  lambda = s +- sqrt(d), with c = cosh/cos and sigma = sinh/sin over the root,
+- t^j / j! (j >= 1) for the nilpotent part (the zero eigenvalues: rigid-body
+  motion and the constant torques), up to its nilpotency index;
+- e^{st} c(t) - 1 and e^{st} sigma(t) for the (at most two) nonzero
+  eigenvalues s +- sqrt(d), c = cosh/cos and sigma = sinh/sin over the root,
   a form that stays exact through critical damping (d = 0).
 
+Working with increments matters: a 4 us clutch pulse changes the output
+speed by a few 1e-3 of its value; computed as a sum of O(1) terms it would
+carry their rounding, computed as an increment (expm1 and half-angle forms)
+its rounding shrinks with the pulse.
+
 The split comes from a sorted real Schur form and a Sylvester equation,
-done once per mode and parameter set. After that, the state at any time is
-f(t) @ (G @ z0): one dot product of seven numbers per state component, so
-sampling, event location and the quadratic integrals (tracking error,
-damper dissipation) are all cheap and exact to rounding.
+done once per mode and parameter set. After that, any output c.z at any
+time is c.z0 + d(t) . (G z0 . c): cheap for sampling, event location and
+the quadratic integrals alike.
 """
 
 from __future__ import annotations
@@ -92,7 +96,10 @@ class ModePropagator:
                 break
             mats.append(g)
             power = power @ t11
-        self.n_poly = len(mats)
+        # The constant term (j = 0) is the identity's share: increments drop it.
+        self._g0 = mats[0]
+        mats = mats[1:]
+        self.n_poly = len(mats)  # polynomial increments t^j / j!, j = 1..n_poly
 
         if t22.shape[0] == 2:
             s = 0.5 * float(np.trace(t22))
@@ -105,6 +112,13 @@ class ModePropagator:
             mats.append(l2 @ r2)
         else:
             osc = _Osc(0)
+        # exp(M t)[i, j] is identically zero unless j reaches i in the graph of M;
+        # the numerical split leaves ~1e-16 there instead, which couples e.g. the
+        # output speed to the (large, growing) flywheel angle. Enforce the zeros.
+        reach = (np.abs(m) > 0) | np.eye(n, dtype=bool)
+        for _ in range(n):
+            reach = reach | ((reach.astype(np.int64) @ reach.astype(np.int64)) > 0)
+        mats = [g * reach for g in mats]
         self._osc = osc
         self._w = math.sqrt(abs(osc.d))  # oscillation (d < 0) or spread (d > 0) rate
         self.basis_matrices = np.array(mats)  # (n_basis, n, n)
@@ -131,71 +145,79 @@ class ModePropagator:
 
     # -- basis ------------------------------------------------------------------
     def basis(self, t: float) -> list[float]:
-        """The scalar basis f(t) at one time t >= 0 (pure Python, for root finding)."""
-        out = [1.0]
+        """The increment basis d(t) at one time t >= 0 (pure Python, for root finding)."""
+        out = []
         term = 1.0
-        for j in range(1, self.n_poly):
+        for j in range(1, self.n_poly + 1):
             term = term * t / j
             out.append(term)
         osc = self._osc
         if osc.n == 2:
-            c, sg = _cs_scalar(osc.s, osc.d, t)
+            st, wt = osc.s * t, self._w * t
+            if osc.d < 0.0:
+                half = math.sin(0.5 * wt)
+                c = math.expm1(st) * math.cos(wt) - 2.0 * half * half
+                sg = math.exp(st) * math.sin(wt) / self._w
+            elif osc.d > 0.0:
+                # Real eigenvalues s +- r of one sign: no cancellation in either term.
+                c = 0.5 * (math.expm1(st + wt) + math.expm1(st - wt))
+                sg = math.exp(st) * math.sinh(wt) / self._w
+            else:
+                c, sg = math.expm1(st), math.exp(st) * t
             out.append(c)
             out.append(sg)
         elif osc.n == 1:
-            out.append(math.exp(osc.s * t))
+            out.append(math.expm1(osc.s * t))
         return out
 
     def basis_array(self, t: FloatArray) -> FloatArray:
-        """f(t) for an array of times: shape (len(t), n_basis)."""
+        """d(t) for an array of times: shape (len(t), n_basis)."""
         return self.basis_rows(np.asarray(t, dtype=float)).T
 
     def basis_rows(self, t: FloatArray) -> FloatArray:
-        """f(t) as rows: shape (n_basis, len(t)); the fast path of the plant."""
+        """d(t) as rows: shape (n_basis, len(t)); the fast path of the plant."""
         f = np.empty((self.n_basis, t.shape[0]))
-        f[0].fill(1.0)
-        if self.n_poly > 1:
-            f[1] = t
-        for j in range(2, self.n_poly):
+        if self.n_poly >= 1:
+            f[0] = t
+        for j in range(1, self.n_poly):
             np.multiply(f[j - 1], t, out=f[j])
-            f[j] *= 1.0 / j
+            f[j] *= 1.0 / (j + 1)
         osc = self._osc
         k = self.n_poly
         if osc.n == 2:
-            e = np.exp(t * osc.s)
+            st = t * osc.s
+            wt = t * self._w
             if osc.d < 0.0:
-                wt = t * self._w
-                np.cos(wt, out=f[k])
-                np.sin(wt, out=f[k + 1])
-                f[k] *= e
-                e *= 1.0 / self._w
-                f[k + 1] *= e
+                half = np.sin(0.5 * wt)
+                np.multiply(np.expm1(st), np.cos(wt), out=f[k])
+                f[k] -= 2.0 * half * half
+                np.multiply(np.exp(st), np.sin(wt), out=f[k + 1])
             elif osc.d > 0.0:
-                rt = t * self._w
-                np.cosh(rt, out=f[k])
-                np.sinh(rt, out=f[k + 1])
-                f[k] *= e
-                e *= 1.0 / self._w
-                f[k + 1] *= e
+                np.add(np.expm1(st + wt), np.expm1(st - wt), out=f[k])
+                f[k] *= 0.5
+                np.multiply(np.exp(st), np.sinh(wt), out=f[k + 1])
             else:
-                f[k] = e
-                np.multiply(e, t, out=f[k + 1])
+                f[k] = np.expm1(st)
+                np.multiply(np.exp(st), t, out=f[k + 1])
+            if osc.d != 0.0:
+                f[k + 1] *= 1.0 / self._w
         elif osc.n == 1:
-            np.exp(t * osc.s, out=f[k])
+            np.expm1(t * osc.s, out=f[k])
         return f
 
     def phi(self, t: float) -> FloatArray:
         """exp(M t)."""
-        return np.tensordot(np.array(self.basis(t)), self.basis_matrices, axes=1)
+        inc: FloatArray = np.tensordot(np.array(self.basis(t)), self.basis_matrices, axes=1)
+        return np.eye(self.matrix.shape[0]) + inc
 
-    def coefficients(self, z0: FloatArray) -> FloatArray:
-        """H = G @ z0, shape (n_basis, n): then z(t) = f(t) @ H."""
+    def increments(self, z0: FloatArray) -> FloatArray:
+        """H = G @ z0, shape (n_basis, n): then z(t) = z0 + d(t) @ H."""
         return self.basis_matrices @ z0
 
     def output_operator(self, c: FloatArray) -> FloatArray:
         """K, shape (n_out * n_basis, n): (K @ z0).reshape(n_out, n_basis) = ((G @ z0) @ c).T.
 
-        Then the outputs z(t) @ c at times t are that matrix @ basis_rows(t).
+        Then the outputs z(t) @ c at times t are z0 @ c plus that matrix @ basis_rows(t).
         """
         k = np.einsum("mij,iq->qmj", self.basis_matrices, c)
         return np.ascontiguousarray(k.reshape(-1, self.matrix.shape[0]))

@@ -79,16 +79,19 @@ def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, 
     t_sw = starts[:-1] + t_on
 
     # Transition matrices of every piece: Phi(tau) = sum_m f_m(tau) G_m.
-    phi_on = np.einsum("mk,mij->kij", on_t.prop.basis_rows(t_on), on_t.prop.basis_matrices)
-    phi_off = np.einsum("mk,mij->kij", off_t.prop.basis_rows(t_off), off_t.prop.basis_matrices)
-    step = phi_off @ phi_on
+    # Increments Phi(tau) - I = sum_m d_m(tau) G_m keep short pulses accurate.
+    inc_on = np.einsum("mk,mij->kij", on_t.prop.basis_rows(t_on), on_t.prop.basis_matrices)
+    inc_off = np.einsum("mk,mij->kij", off_t.prop.basis_rows(t_off), off_t.prop.basis_matrices)
     z = np.empty((k + 1, N_AUG))
     z[0, :N_STATE] = plant.state
     z[0, N_STATE] = plant.input_torque
     z[0, N_STATE + 1] = plant.load_torque
+    # I + increment holds a short pulse's small entries to full relative precision.
+    eye = np.eye(N_AUG)
+    step = (eye + inc_off) @ (eye + inc_on)
     for i in range(k):
         z[i + 1] = step[i] @ z[i]
-    z_sw = np.einsum("kij,kj->ki", phi_on, z[:-1])
+    z_sw = z[:-1] + np.einsum("kij,kj->ki", inc_on, z[:-1])
 
     # What the speculation assumed; the first period breaking it ends the block.
     d_sw = z_sw[:, TH2] - z_sw[:, TH3]
@@ -125,7 +128,9 @@ def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, 
         hz = (tables.op @ z0.T).reshape(-1, nb, n).transpose(2, 0, 1)  # (n, cols, nb)
         # Gauss nodes: only y and the damper slip are integrated.
         fn = prop.basis_rows((tau[:, None] * _GL_UNIT_X[None, :]).ravel()).reshape(nb, n, nx)
-        vn = hz[:, [o + _COL_Y, o + _COL_SLIP], :] @ fn.transpose(1, 0, 2)  # (n, 2, nx)
+        cols = [o + _COL_Y, o + _COL_SLIP]
+        vn = hz[:, cols, :] @ fn.transpose(1, 0, 2)  # (n, 2, nx)
+        vn += (z0 @ tables.full[:, cols])[:, :, None]
         gy, gs = vn[:, 0], vn[:, 1]
         int_y = tau * (gy @ _GL_UNIT_W)
         int_y2 = tau * ((gy * gy) @ _GL_UNIT_W)
@@ -137,9 +142,10 @@ def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, 
         low = np.minimum(ends0[:, 0], ends1[:, 0])
         for i in np.flatnonzero(ends0[:, 1] * ends1[:, 1] < 0.0).tolist():
             hd, hy = hz[i, o + _COL_YD], hz[i, o + _COL_Y]
-            tm = _bracketed_root(lambda t: float(np.dot(prop.basis(t), hd)), 0.0, float(tau[i]))
+            yd0, y0 = float(ends0[i, 1]), float(ends0[i, 0])
+            tm = _bracketed_root(lambda t: yd0 + float(np.dot(prop.basis(t), hd)), 0.0, float(tau[i]))
             if tm is not None:
-                val = float(np.dot(prop.basis(tm), hy))
+                val = y0 + float(np.dot(prop.basis(tm), hy))
                 peak[i], low[i] = max(peak[i], val), min(low[i], val)
         # Samples: the state only, padded per piece, then compressed.
         sidx = np.flatnonzero(mask)
@@ -154,9 +160,9 @@ def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, 
             valid = np.zeros((n, lmax), dtype=bool)
             valid[sseg, slot] = True
             fs = prop.basis_rows(rel.ravel()).reshape(nb, n, lmax).transpose(1, 0, 2)
-            xs = (hz[:, :N_STATE, :] @ fs).transpose(1, 0, 2).reshape(N_STATE, -1)[:, valid.ravel()]
-            at_start = rel[sseg, slot] == 0.0
-            xs[:, at_start] = z0[sseg[at_start], :N_STATE].T  # exactly at a piece start: z itself
+            xs = hz[:, :N_STATE, :] @ fs
+            xs += z0[:, :N_STATE, None]
+            xs = xs.transpose(1, 0, 2).reshape(N_STATE, -1)[:, valid.ravel()]
         else:
             xs = np.zeros((N_STATE, 0))
         parts.append((int_y, int_y2, diss, peak, low, sidx, xs))
