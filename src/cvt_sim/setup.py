@@ -26,6 +26,9 @@ setup(
     entry_points={
         "console_scripts": [
             "cvt-sim = cvt_sim.cli:main",
+            "plant = cvt_sim.nodes.plant:main",
+            "controller = cvt_sim.nodes.controller:main",
+            "setpoint = cvt_sim.nodes.setpoint:main",
         ],
     },
 )

@@ -8,6 +8,8 @@ find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PwmCommand.msg"
+  "msg/PlantState.msg"
+  "msg/CycleReport.msg"
   DEPENDENCIES builtin_interfaces std_msgs
 )
 

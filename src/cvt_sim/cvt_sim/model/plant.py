@@ -501,6 +501,10 @@ class Plant:
         rows += (tables.full.T @ z)[:, None]
         sink.add(times, rows, int(self.mode))
 
+    def apply_at_boundary(self, cmd: PwmCommand) -> None:
+        """At a period start: run this period with ``cmd``; elsewhere: queue it."""
+        self._apply_now(cmd)
+
     def _apply_now(self, cmd: PwmCommand) -> None:
         """Start the current period over with ``cmd`` (only at a period start)."""
         if self.offset != 0.0:

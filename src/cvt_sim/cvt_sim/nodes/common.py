@@ -1,0 +1,91 @@
+"""What the nodes share: model parameters as ROS parameters, QoS, message conversions."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ..model import FIELDS, Parameters
+
+# Samples and reports: reliable so recorders and tests see every one; a deep
+# queue absorbs bursts (a late real-time wake-up publishes its backlog at once).
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+# Commands and setpoints: reliable, only the latest few matter.
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def declare_model_parameters(node: Node) -> Parameters:
+    """Declare every model field as a ROS parameter with unit, range and the paper's default."""
+    defaults = Parameters()
+    for spec in FIELDS:
+        lo = spec.low if math.isfinite(spec.low) else -1e300
+        hi = spec.high if math.isfinite(spec.high) else 1e300
+        desc = ParameterDescriptor(
+            description=f"{spec.description} [{spec.unit}], allowed {spec.range_text()}",
+            floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)],
+        )
+        node.declare_parameter(spec.name, float(getattr(defaults, spec.name)), desc)
+    return read_model_parameters(node)
+
+
+def read_model_parameters(node: Node) -> Parameters:
+    values = {spec.name: node.get_parameter(spec.name).value for spec in FIELDS}
+    return Parameters.from_mapping(values, source=node.get_name())
+
+
+def validate_changes(current: Parameters, params: list[Parameter]) -> tuple[Parameters | None, str]:
+    """The parameters after ``params``, or None and the reason (field and range) they are refused."""
+    names = {f.name for f in FIELDS}
+    changes = {p.name: p.value for p in params if p.name in names}
+    if not changes:
+        return current, ""
+    try:
+        return current.replace(**changes), ""
+    except ValueError as exc:
+        return None, str(exc)
+
+
+def refused(reason: str) -> SetParametersResult:
+    return SetParametersResult(successful=False, reason=reason)
+
+
+def accepted() -> SetParametersResult:
+    return SetParametersResult(successful=True)
+
+
+class RateLimitedLog:
+    """At most one log line per key every ``interval`` seconds, with a count of the rest."""
+
+    def __init__(self, node: Node, interval: float = 2.0) -> None:
+        self._node = node
+        self._interval = interval
+        self._last: dict[str, float] = {}
+        self._dropped: dict[str, int] = {}
+
+    def warn(self, key: str, text: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(key, -math.inf) >= self._interval:
+            extra = self._dropped.pop(key, 0)
+            suffix = f" ({extra} more like this since the last report)" if extra else ""
+            self._node.get_logger().warning(text + suffix)
+            self._last[key] = now
+        else:
+            self._dropped[key] = self._dropped.get(key, 0) + 1
+
+
+def stamp_from_seconds(seconds: float) -> Any:
+    from builtin_interfaces.msg import Time
+
+    ns = round(seconds * 1e9)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def seconds_from_stamp(stamp: Any) -> float:
+    return float(stamp.sec) + float(stamp.nanosec) * 1e-9

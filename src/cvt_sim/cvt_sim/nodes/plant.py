@@ -1,0 +1,334 @@
+"""``plant``: the emulated switch-mode CVT on ROS 2 topics.
+
+Publishes ``/cvt/joint_states`` (sensor_msgs/JointState), ``/cvt/spring_torque``
+(std_msgs/Float64) and ``/cvt/state`` (cvt_sim_interfaces/PlantState) at
+``publish_rate_hz``, and ``/cvt/cycle`` (CycleReport) at each period's end;
+takes ``/cvt/pwm_cmd`` (PwmCommand) from the next period boundary on; serves
+``/cvt/reset`` (std_srvs/Trigger).
+
+JointState joints ``flywheel``, ``spring_input``, ``output``: positions
+theta1, theta2, theta3 [rad]; velocities omega1, omega2, omega3 [rad/s];
+efforts [N*m]: flywheel = the input torque Tin, spring_input = the spring
+torque k*delta, output = spring plus damper torque on the output shaft.
+
+Clocks (``clock_mode``):
+- ``realtime``: simulated time is paced to the wall clock from absolute
+  deadlines; sample k is the exact state at k / publish_rate_hz, stamped
+  with the start time plus that, and published even when the wake-up is
+  late (counted as an overrun): simulated time is never lost or gained.
+- ``lockstep``: publishes ``/clock``; runs a PWM period once the command
+  for it has arrived (the one a controller sends in answer to the previous
+  period's first sample), as fast as it can or at ``real_time_factor``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from cvt_sim_interfaces.msg import CycleReport, PlantState
+from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
+
+from ..model import Actuator, Plant, PwmCommand
+from ..model.plant import PeriodReport, Samples
+from .common import (
+    COMMAND_QOS, STREAM_QOS, RateLimitedLog, accepted, declare_model_parameters, refused,
+    stamp_from_seconds, validate_changes,
+)
+
+JOINTS = ["flywheel", "spring_input", "output"]
+
+
+class PlantNode(Node):
+    def __init__(self) -> None:
+        super().__init__("plant")
+        self.params = declare_model_parameters(self)
+        self.declare_parameter("publish_rate_hz", 1000.0, ParameterDescriptor(
+            description="sample rate of joint_states, spring_torque and state [Hz], (0, 10000]", read_only=True))
+        self.declare_parameter("clock_mode", "realtime", ParameterDescriptor(
+            description="'realtime' (paced to the wall clock) or 'lockstep' (/clock, one period per command)",
+            read_only=True))
+        self.declare_parameter("real_time_factor", 0.0, ParameterDescriptor(
+            description="lockstep pacing: simulated/wall seconds; 0 = as fast as possible", read_only=True))
+        self.declare_parameter("command_timeout_periods", 3, ParameterDescriptor(
+            description="watchdog: release both switches after this many periods without a command, >= 1"))
+        rate = float(self.get_parameter("publish_rate_hz").value)
+        mode = str(self.get_parameter("clock_mode").value)
+        if not (math.isfinite(rate) and 0.0 < rate <= 10000.0):
+            raise ValueError(f"publish_rate_hz = {rate!r} is out of range: allowed (0, 10000] [Hz]")
+        if mode not in ("realtime", "lockstep"):
+            raise ValueError(f"clock_mode = {mode!r} is not allowed: 'realtime' or 'lockstep'")
+        self.sample_ns = round(1e9 / rate)
+        self.clock_mode = mode
+        self.rtf = float(self.get_parameter("real_time_factor").value)
+        self.timeout_periods = int(self.get_parameter("command_timeout_periods").value)
+
+        self.plant = Plant(self.params, PwmCommand(period=self.params.pwm_period))
+        self.lock = threading.Lock()
+        self.log = RateLimitedLog(self)
+        self.commands_received = 0
+        self.command_queue: list[PwmCommand] = []
+        self.last_command_period = 0
+        self.watchdog_active = False
+        self.watchdog_trips = 0
+        self.overruns = 0
+        self.late_commands = 0
+        self.sample_index = 0
+        self.cond = threading.Condition(self.lock)
+
+        self.pub_joint = self.create_publisher(JointState, "/cvt/joint_states", STREAM_QOS)
+        self.pub_torque = self.create_publisher(Float64, "/cvt/spring_torque", STREAM_QOS)
+        self.pub_state = self.create_publisher(PlantState, "/cvt/state", STREAM_QOS)
+        self.pub_cycle = self.create_publisher(CycleReport, "/cvt/cycle", STREAM_QOS)
+        self.pub_clock = self.create_publisher(Clock, "/clock", STREAM_QOS) if mode == "lockstep" else None
+        self.create_subscription(PwmCommandMsg, "/cvt/pwm_cmd", self.on_command, COMMAND_QOS)
+        self.create_service(Trigger, "/cvt/reset", self.on_reset)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+
+        self.running = True
+        self.epoch = self.get_clock().now().nanoseconds / 1e9 if mode == "realtime" else 0.0
+        self.thread = threading.Thread(target=self.run_guarded, name="cvt-plant", daemon=True)
+        self.get_logger().info(
+            f"plant: {mode} clock, {rate:g} Hz samples, period {self.params.pwm_period:g} s, "
+            f"watchdog {self.timeout_periods} periods")
+        self.thread.start()
+
+    # -- inputs ------------------------------------------------------------------
+    def on_command(self, msg: PwmCommandMsg) -> None:
+        try:
+            cmd = PwmCommand(Actuator(int(msg.actuator)) if msg.actuator in (0, 1, 2) else msg.actuator,
+                             float(msg.on_time), float(msg.period), float(msg.torque_reference))
+        except ValueError as exc:
+            self.log.warn("bad_command", f"PWM command refused: {exc}")
+            return
+        with self.cond:
+            self.commands_received += 1
+            issued = float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
+            if issued > 0.0 and issued - self.epoch < self.plant.period_start - 1e-9:
+                self.late_commands += 1  # computed in an earlier period than the one now running
+            if self.clock_mode == "lockstep":
+                self.command_queue.append(cmd)
+            else:
+                self.plant.set_command(cmd)
+                self.last_command_period = self.plant.period_index
+                if self.watchdog_active:
+                    self.watchdog_active = False
+                    self.get_logger().info("watchdog: commands are back, switching resumes")
+            self.cond.notify_all()
+
+    def on_set_parameters(self, params: list[Parameter]) -> Any:
+        for p in params:
+            if p.name == "command_timeout_periods" and (not isinstance(p.value, int) or p.value < 1):
+                return refused(f"command_timeout_periods = {p.value!r} is out of range: allowed integers >= 1")
+        with self.lock:
+            new, reason = validate_changes(self.plant.params, params)
+            if new is None:
+                self.get_logger().warning(f"parameter change refused: {reason}")
+                return refused(reason)
+            for p in params:
+                if p.name == "command_timeout_periods":
+                    self.timeout_periods = int(p.value)
+            if new != self.plant.params:
+                self.plant.set_parameters(new)
+                self.plant.set_torques(load_torque=new.load_torque, input_torque=new.input_torque)
+                self.params = new
+        return accepted()
+
+    def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self.cond:
+            self.plant.reset(PwmCommand(period=self.plant.params.pwm_period))
+            self.sample_index = 0
+            self.commands_received = 0
+            self.command_queue.clear()
+            self.last_command_period = 0
+            self.watchdog_active = False
+            self.watchdog_trips = 0
+            if self.clock_mode == "realtime":
+                self.epoch = self.get_clock().now().nanoseconds / 1e9
+                self.reset_wall = True
+            self.cond.notify_all()
+        response.success = True
+        response.message = "plant reset to its initial state"
+        return response
+
+    # -- the two clocks -----------------------------------------------------------
+    def run_guarded(self) -> None:
+        """The simulation thread: ends quietly when ROS shuts down under it (SIGINT/SIGTERM)."""
+        try:
+            self.run_realtime() if self.clock_mode == "realtime" else self.run_lockstep()
+        except Exception as exc:  # noqa: BLE001
+            if self.running and rclpy.ok():
+                self.get_logger().fatal(f"simulation stopped: {exc!r}")
+                raise
+        finally:
+            self.running = False
+
+    def run_realtime(self) -> None:
+        start = time.monotonic()
+        self.reset_wall = False
+        while self.running and rclpy.ok():
+            with self.lock:
+                if self.reset_wall:
+                    start = time.monotonic()
+                    self.reset_wall = False
+                k = self.sample_index
+            deadline = start + k * self.sample_ns / 1e9
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif -delay > self.sample_ns / 1e9:
+                self.overruns += 1  # a whole sample late: published now, with its true stamp
+            with self.lock:
+                self.step_to(self.sample_index * self.sample_ns / 1e9)
+                self.sample_index += 1
+
+    def run_lockstep(self) -> None:
+        sample_s = self.sample_ns / 1e9
+        wall0 = time.monotonic()
+        while self.running and rclpy.ok():
+            with self.cond:
+                k = self.plant.period_index
+                if k > 0:  # period k runs with the k-th command (the answer to period k-1)
+                    while self.running and len(self.command_queue) == 0:
+                        self.cond.wait(0.1)
+                    if not self.running:
+                        return
+                    self.plant.apply_at_boundary(self.command_queue.pop(0))
+                end_ns = self.plant.period_start_ns + self.plant.command.period_ns
+            # Samples of this period, on the global sample grid.
+            while self.running:
+                with self.lock:
+                    t_next = self.sample_index * sample_s
+                    if round(t_next * 1e9) >= end_ns:
+                        break
+                    self.step_to(t_next)
+                    self.sample_index += 1
+                if self.rtf > 0:
+                    lag = wall0 + t_next / self.rtf - time.monotonic()
+                    if lag > 0:
+                        time.sleep(lag)
+            with self.lock:
+                for rep in self.plant.advance_to(end_ns / 1e9).periods:
+                    self.publish_cycle(rep)
+
+    def step_to(self, t: float) -> None:
+        """Advance exactly to t (called with the lock held), publish the sample and any reports."""
+        res = self.plant.advance_to(max(t, self.plant.time))
+        for rep in res.periods:
+            self.publish_cycle(rep)
+        self.check_watchdog()
+        self.publish_sample(self.plant.sample())
+
+    def check_watchdog(self) -> None:
+        if self.clock_mode != "realtime" or self.watchdog_active:
+            return
+        if self.plant.period_index - self.last_command_period >= self.timeout_periods:
+            self.watchdog_active = True
+            self.watchdog_trips += 1
+            self.plant.set_command(PwmCommand(Actuator.NONE, 0.0, self.plant.command.period))
+            self.get_logger().warning(
+                f"watchdog: no command for {self.timeout_periods} periods; clutch and brake released")
+
+    # -- outputs ------------------------------------------------------------------
+    def publish_sample(self, s: Samples) -> None:
+        p = self.plant
+        t = float(s.time[0])
+        x = s.state[0]
+        stamp = stamp_from_seconds(self.epoch + t)
+        y = float(s.spring_torque[0])
+        damper = float(s.damper_torque[0])
+        js = JointState()
+        js.header.stamp = stamp
+        js.name = JOINTS
+        js.position = [float(x[0]), float(x[4]), float(x[1])]
+        js.velocity = [float(x[2]), float(s.omega2[0]), float(x[3])]
+        js.effort = [p.input_torque, y, y + damper]
+        self.pub_joint.publish(js)
+        self.pub_torque.publish(Float64(data=y))
+        st = PlantState()
+        st.header.stamp = stamp
+        st.mode = int(s.mode[0])
+        st.period_index = p.period_index
+        st.time_in_period = p.offset
+        st.flywheel_angle, st.output_angle = float(x[0]), float(x[1])
+        st.flywheel_speed, st.output_speed = float(x[2]), float(x[3])
+        st.spring_input_angle = float(x[4])
+        st.spring_input_speed = float(s.omega2[0])
+        st.deflection = float(x[4] - x[1])
+        st.spring_torque, st.damper_torque = y, damper
+        st.load_torque, st.input_torque = p.load_torque, p.input_torque
+        e = p.stored()
+        st.flywheel_energy, st.output_energy, st.spring_energy = e.flywheel, e.output, e.spring
+        st.input_work, st.load_work, st.dissipated = p.ledger.input_work, p.ledger.load_work, p.ledger.dissipated
+        st.energy_residual = p.ledger.residual(e)
+        st.watchdog_active = self.watchdog_active
+        st.watchdog_trips = self.watchdog_trips
+        st.overruns = self.overruns
+        st.late_commands = self.late_commands
+        self.pub_state.publish(st)
+        if self.pub_clock is not None:
+            self.pub_clock.publish(Clock(clock=stamp))
+
+    def publish_cycle(self, r: PeriodReport) -> None:
+        m = CycleReport()
+        m.header.stamp = stamp_from_seconds(self.epoch + r.start + r.duration)
+        m.period_index = r.period_index
+        m.period_start = r.start
+        m.period = r.duration
+        m.actuator = int(r.command.actuator)
+        m.on_time = r.command.on_time
+        m.torque_reference = r.command.torque_reference
+        m.integral_torque, m.integral_torque_sq = r.integral_torque, r.integral_torque_sq
+        m.mean_torque = r.mean_torque
+        m.peak_torque, m.min_torque = r.peak_torque, r.min_torque
+        m.tracking_error, m.rms_error = r.tracking_error, r.rms_error
+        m.input_work, m.load_work, m.dissipated = r.input_work, r.load_work, r.dissipated
+        m.spring_energy_change = r.stored_end.spring - r.stored_start.spring
+        m.flywheel_energy_change = r.stored_end.flywheel - r.stored_start.flywheel
+        m.mode_changes = r.mode_changes
+        self.pub_cycle.publish(m)
+
+    def stop(self) -> None:
+        self.running = False
+        with self.cond:
+            self.cond.notify_all()
+        self.thread.join(timeout=2.0)
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlantNode()
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        if node is None:
+            print(f"plant: {exc}")
+            raise SystemExit(2) from None
+        raise
+    finally:
+        if node is not None:
+            node.stop()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,137 @@
+"""``setpoint``: torque profiles on ``/cvt/torque_setpoint`` (std_msgs/Float64, N*m).
+
+``profile``: ``constant`` (``value``), ``steps`` (``times`` [s] and ``values``:
+each value holds from its time on), ``ramp`` (from ``value`` at ``rate`` N*m/s,
+clamped to ``limit``), ``sine`` (``offset`` + ``amplitude`` sin(2 pi
+``frequency`` t)), or ``table`` (``file``: YAML {t: [...], torque: [...]} or a
+CSV with columns t,torque; linear between points, held after the last).
+Time is the node's clock from its start (simulated time with use_sim_time).
+"""
+
+from __future__ import annotations
+
+import bisect
+import csv
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import rclpy
+import yaml
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import Float64
+
+from .common import COMMAND_QOS
+
+PROFILES = ("constant", "steps", "ramp", "sine", "table")
+Profile = Callable[[float], float]
+
+
+def load_table(path: str) -> tuple[list[float], list[float]]:
+    p = Path(path)
+    if p.suffix.lower() in (".yaml", ".yml"):
+        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+        if not isinstance(doc, dict) or "t" not in doc or "torque" not in doc:
+            raise ValueError(f"{p}: expected a mapping with lists 't' [s] and 'torque' [N*m]")
+        ts, vs = [float(v) for v in doc["t"]], [float(v) for v in doc["torque"]]
+    else:
+        with p.open(newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+        if not rows or "t" not in rows[0] or "torque" not in rows[0]:
+            raise ValueError(f"{p}: expected CSV columns t [s], torque [N*m]")
+        ts, vs = [float(r["t"]) for r in rows], [float(r["torque"]) for r in rows]
+    if len(ts) != len(vs) or not ts or any(b <= a for a, b in zip(ts, ts[1:], strict=False)):
+        raise ValueError(f"{p}: 't' must be strictly increasing and as long as 'torque'")
+    if not all(math.isfinite(v) for v in ts + vs):
+        raise ValueError(f"{p}: every t and torque must be finite")
+    return ts, vs
+
+
+def make_profile(kind: str, *, value: float = 0.0, times: list[float] | None = None,
+                 values: list[float] | None = None, rate: float = 0.0, limit: float = math.inf,
+                 offset: float = 0.0, amplitude: float = 0.0, frequency: float = 0.0,
+                 file: str = "") -> Profile:
+    """The setpoint [N*m] as a function of time [s] since start."""
+    if kind == "constant":
+        return lambda t: value
+    if kind == "steps":
+        ts, vs = list(times or []), list(values or [])
+        if not ts or len(ts) != len(vs) or any(b <= a for a, b in zip(ts, ts[1:], strict=False)):
+            raise ValueError("steps: 'times' must be increasing and as long as 'values'")
+        return lambda t: vs[max(bisect.bisect_right(ts, t) - 1, 0)] if t >= ts[0] else value
+    if kind == "ramp":
+        lim = abs(limit)
+        return lambda t: max(-lim, min(lim, value + rate * t))
+    if kind == "sine":
+        return lambda t: offset + amplitude * math.sin(2.0 * math.pi * frequency * t)
+    if kind == "table":
+        ts, vs = load_table(file)
+
+        def table(t: float) -> float:
+            if t <= ts[0]:
+                return vs[0]
+            if t >= ts[-1]:
+                return vs[-1]
+            i = bisect.bisect_right(ts, t) - 1
+            w = (t - ts[i]) / (ts[i + 1] - ts[i])
+            return vs[i] + w * (vs[i + 1] - vs[i])
+        return table
+    raise ValueError(f"profile = {kind!r} is not allowed: one of {', '.join(PROFILES)}")
+
+
+class SetpointNode(Node):
+    def __init__(self) -> None:
+        super().__init__("setpoint")
+        d = self.declare_parameter
+        d("profile", "constant", ParameterDescriptor(description=f"one of {', '.join(PROFILES)}"))
+        d("value", 600.0, ParameterDescriptor(description="constant value / ramp start / before the first step [N*m]"))
+        d("times", [0.0], ParameterDescriptor(description="steps: switch times [s]"))
+        d("values", [600.0], ParameterDescriptor(description="steps: values [N*m]"))
+        d("rate", 0.0, ParameterDescriptor(description="ramp rate [N*m/s]"))
+        d("limit", 12500.0, ParameterDescriptor(description="ramp clamp |T| [N*m]"))
+        d("offset", 0.0, ParameterDescriptor(description="sine offset [N*m]"))
+        d("amplitude", 0.0, ParameterDescriptor(description="sine amplitude [N*m]"))
+        d("frequency", 0.0, ParameterDescriptor(description="sine frequency [Hz]"))
+        d("file", "", ParameterDescriptor(description="table: YAML or CSV file of t [s], torque [N*m]"))
+        d("publish_rate_hz", 20.0, ParameterDescriptor(description="publication rate [Hz], (0, 1000]"))
+        g = lambda name: self.get_parameter(name).value  # noqa: E731
+        self.profile = make_profile(
+            str(g("profile")), value=float(g("value")), times=[float(v) for v in g("times")],
+            values=[float(v) for v in g("values")], rate=float(g("rate")), limit=float(g("limit")),
+            offset=float(g("offset")), amplitude=float(g("amplitude")), frequency=float(g("frequency")),
+            file=str(g("file")))
+        rate = float(g("publish_rate_hz"))
+        if not 0.0 < rate <= 1000.0:
+            raise ValueError(f"publish_rate_hz = {rate!r} is out of range: allowed (0, 1000] [Hz]")
+        self.pub = self.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
+        self.t0: float | None = None
+        self.create_timer(1.0 / rate, self.tick)
+
+    def tick(self) -> None:
+        now = self.get_clock().now().nanoseconds / 1e9
+        if self.t0 is None:
+            self.t0 = now
+        self.pub.publish(Float64(data=float(self.profile(now - self.t0))))
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SetpointNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f"setpoint: {exc}")
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

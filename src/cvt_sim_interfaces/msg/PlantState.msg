@@ -1,0 +1,35 @@
+# Full state of the emulated switch-mode CVT at one exact simulated instant.
+
+uint8 MODE_ENGAGED=0    # clutch on: spring input turns with the flywheel
+uint8 MODE_HELD=1       # switches off, spring wound (delta > 0): the ratchet holds the spring input
+uint8 MODE_FREE=2       # switches off, delta = 0: the spring input turns with the output
+uint8 MODE_BRAKED=3     # brake on: spring input held
+uint8 MODE_RELEASED=4   # brake off, delta < 0: the over-running clutch drives the flywheel
+uint8 MODE_STALLED=5    # clutch on with the flywheel at rest against the ratchet
+
+std_msgs/Header header          # stamp: the exact simulated time of this sample
+uint8 mode                      # one of MODE_*
+uint64 period_index             # PWM period this sample lies in (0 = first)
+float64 time_in_period          # time since that period started [s]
+float64 flywheel_angle          # theta1 [rad]
+float64 spring_input_angle      # theta2 [rad]
+float64 output_angle            # theta3 [rad]
+float64 flywheel_speed          # omega1 [rad/s]
+float64 spring_input_speed      # omega2 [rad/s]
+float64 output_speed            # omega3 [rad/s]
+float64 deflection              # delta = theta2 - theta3 [rad]
+float64 spring_torque           # y = k * delta [N*m]
+float64 damper_torque           # b * (omega2 - omega3) [N*m]
+float64 load_torque             # Tout on the output [N*m]
+float64 input_torque            # Tin on the flywheel [N*m]
+float64 flywheel_energy         # 1/2 I1 omega1^2 [J]
+float64 output_energy           # 1/2 I3 omega3^2 [J]
+float64 spring_energy           # 1/2 k delta^2 [J]
+float64 input_work              # integral of Tin * omega1 since start/reset [J]
+float64 load_work               # integral of Tout * omega3 since start/reset [J]
+float64 dissipated              # damper loss since start/reset [J]
+float64 energy_residual         # energy balance residual (rounding only) [J]
+bool watchdog_active            # true while the watchdog holds both switches released
+uint64 watchdog_trips           # times the watchdog fired since start/reset
+uint64 overruns                 # samples published after their deadline (real-time clock)
+uint64 late_commands            # commands that arrived after the period they were meant for began
