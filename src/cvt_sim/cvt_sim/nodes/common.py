@@ -89,3 +89,20 @@ def stamp_from_seconds(seconds: float) -> Any:
 
 def seconds_from_stamp(stamp: Any) -> float:
     return float(stamp.sec) + float(stamp.nanosec) * 1e-9
+
+
+def spin_until_shutdown(node: Node, executor: Any = None) -> None:
+    """Spin until SIGINT/SIGTERM; an error raised while ROS is already shutting down is the shutdown."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        if executor is None:
+            rclpy.spin(node)
+        else:
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok() and node.context.ok():
+            raise

@@ -25,7 +25,6 @@ from typing import Any
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
@@ -35,7 +34,14 @@ from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
 from ..model import Actuator, Plant, PwmCommand, optimal_on_time, threshold_on_time
 from .common import (
-    COMMAND_QOS, STREAM_QOS, RateLimitedLog, accepted, declare_model_parameters, refused, validate_changes,
+    COMMAND_QOS,
+    STREAM_QOS,
+    RateLimitedLog,
+    accepted,
+    declare_model_parameters,
+    refused,
+    spin_until_shutdown,
+    validate_changes,
 )
 
 STRATEGIES = ("threshold", "optimal")
@@ -140,9 +146,10 @@ def main(args: list[str] | None = None) -> None:
     node = None
     try:
         node = ControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_shutdown(node)
+    except ValueError as exc:
+        print(f"controller: {exc}")
+        raise SystemExit(2) from None
     finally:
         if node is not None:
             node.destroy_node()

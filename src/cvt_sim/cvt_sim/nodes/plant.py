@@ -30,7 +30,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -44,8 +44,15 @@ from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 from ..model import Actuator, Plant, PwmCommand
 from ..model.plant import PeriodReport, Samples
 from .common import (
-    COMMAND_QOS, STREAM_QOS, RateLimitedLog, accepted, declare_model_parameters, refused,
-    stamp_from_seconds, validate_changes,
+    COMMAND_QOS,
+    STREAM_QOS,
+    RateLimitedLog,
+    accepted,
+    declare_model_parameters,
+    refused,
+    spin_until_shutdown,
+    stamp_from_seconds,
+    validate_changes,
 )
 
 JOINTS = ["flywheel", "spring_input", "output"]
@@ -168,7 +175,7 @@ class PlantNode(Node):
         """The simulation thread: ends quietly when ROS shuts down under it (SIGINT/SIGTERM)."""
         try:
             self.run_realtime() if self.clock_mode == "realtime" else self.run_lockstep()
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             if self.running and rclpy.ok():
                 self.get_logger().fatal(f"simulation stopped: {exc!r}")
                 raise
@@ -312,11 +319,9 @@ def main(args: list[str] | None = None) -> None:
     node = None
     try:
         node = PlantNode()
-        executor = MultiThreadedExecutor(num_threads=2)
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_shutdown(node, executor)
     except ValueError as exc:
         if node is None:
             print(f"plant: {exc}")

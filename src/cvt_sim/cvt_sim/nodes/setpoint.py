@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import bisect
 import csv
+import itertools
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -19,11 +20,10 @@ from pathlib import Path
 import rclpy
 import yaml
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
-from .common import COMMAND_QOS
+from .common import COMMAND_QOS, spin_until_shutdown
 
 PROFILES = ("constant", "steps", "ramp", "sine", "table")
 Profile = Callable[[float], float]
@@ -42,7 +42,7 @@ def load_table(path: str) -> tuple[list[float], list[float]]:
         if not rows or "t" not in rows[0] or "torque" not in rows[0]:
             raise ValueError(f"{p}: expected CSV columns t [s], torque [N*m]")
         ts, vs = [float(r["t"]) for r in rows], [float(r["torque"]) for r in rows]
-    if len(ts) != len(vs) or not ts or any(b <= a for a, b in zip(ts, ts[1:], strict=False)):
+    if len(ts) != len(vs) or not ts or any(b <= a for a, b in itertools.pairwise(ts)):
         raise ValueError(f"{p}: 't' must be strictly increasing and as long as 'torque'")
     if not all(math.isfinite(v) for v in ts + vs):
         raise ValueError(f"{p}: every t and torque must be finite")
@@ -58,7 +58,7 @@ def make_profile(kind: str, *, value: float = 0.0, times: list[float] | None = N
         return lambda t: value
     if kind == "steps":
         ts, vs = list(times or []), list(values or [])
-        if not ts or len(ts) != len(vs) or any(b <= a for a, b in zip(ts, ts[1:], strict=False)):
+        if not ts or len(ts) != len(vs) or any(b <= a for a, b in itertools.pairwise(ts)):
             raise ValueError("steps: 'times' must be increasing and as long as 'values'")
         return lambda t: vs[max(bisect.bisect_right(ts, t) - 1, 0)] if t >= ts[0] else value
     if kind == "ramp":
@@ -96,7 +96,9 @@ class SetpointNode(Node):
         d("frequency", 0.0, ParameterDescriptor(description="sine frequency [Hz]"))
         d("file", "", ParameterDescriptor(description="table: YAML or CSV file of t [s], torque [N*m]"))
         d("publish_rate_hz", 20.0, ParameterDescriptor(description="publication rate [Hz], (0, 1000]"))
-        g = lambda name: self.get_parameter(name).value  # noqa: E731
+        d("start_with_plant", True, ParameterDescriptor(
+            description="start the profile at the plant's first sample (its stamp), else at this node's start"))
+        g = lambda name: self.get_parameter(name).value
         self.profile = make_profile(
             str(g("profile")), value=float(g("value")), times=[float(v) for v in g("times")],
             values=[float(v) for v in g("values")], rate=float(g("rate")), limit=float(g("limit")),
@@ -107,13 +109,27 @@ class SetpointNode(Node):
             raise ValueError(f"publish_rate_hz = {rate!r} is out of range: allowed (0, 1000] [Hz]")
         self.pub = self.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
         self.t0: float | None = None
+        if bool(g("start_with_plant")):
+            from cvt_sim_interfaces.msg import PlantState
+
+            from .common import STREAM_QOS, seconds_from_stamp
+
+            def first_state(msg: PlantState) -> None:
+                if self.t0 is None:
+                    # Profile time 0 is the plant's first sample; publish at once so the
+                    # controller answers that very period with the profile's value.
+                    self.t0 = seconds_from_stamp(msg.header.stamp)
+                    self.tick()
+            self.create_subscription(PlantState, "/cvt/state", first_state, STREAM_QOS)
+        else:
+            self.t0 = self.get_clock().now().nanoseconds / 1e9
         self.create_timer(1.0 / rate, self.tick)
 
     def tick(self) -> None:
-        now = self.get_clock().now().nanoseconds / 1e9
         if self.t0 is None:
-            self.t0 = now
-        self.pub.publish(Float64(data=float(self.profile(now - self.t0))))
+            return
+        now = self.get_clock().now().nanoseconds / 1e9
+        self.pub.publish(Float64(data=float(self.profile(max(now - self.t0, 0.0)))))
 
 
 def main(args: list[str] | None = None) -> None:
@@ -121,9 +137,7 @@ def main(args: list[str] | None = None) -> None:
     node = None
     try:
         node = SetpointNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_shutdown(node)
     except ValueError as exc:
         print(f"setpoint: {exc}")
         raise SystemExit(2) from None

@@ -1,0 +1,227 @@
+"""The default closed-loop run: plant, controller and setpoint as separate processes.
+
+Scenario (times as fractions of ``--duration``): a launch from rest at
++600 N*m against a 100 N*m load (0-40 %), a hold at the load torque, so at
+constant speed (40-65 %), then regenerative braking at -400 N*m. A monitor
+node here collects the plant's period reports and samples and prints, per
+phase, the tracking error, the energy moved, the efficiency and the timing.
+Stops on its own or on Ctrl-C, and always stops the nodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+PHASES = (("launch", 0.0, 0.40, 600.0), ("hold", 0.40, 0.65, 100.0), ("regenerative braking", 0.65, 1.0, -400.0))
+DEMO_LOAD = 100.0
+
+
+@dataclass
+class Collected:
+    cycles: list[Any] = field(default_factory=list)
+    stamps: list[float] = field(default_factory=list)
+    arrivals: list[float] = field(default_factory=list)
+    last_state: Any = None
+    setpoints: int = 0
+
+
+def node_command(name: str) -> list[str]:
+    """The installed executable (lib/cvt_sim/NAME), as `ros2 run cvt_sim NAME` would find it."""
+    from ament_index_python.packages import get_package_prefix
+
+    return [str(Path(get_package_prefix("cvt_sim")) / "lib" / "cvt_sim" / name)]
+
+
+def start(cmd: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen[bytes]:
+    f = log.open("wb")
+    return subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+
+def stop(procs: list[subprocess.Popen[bytes]], timeout: float = 5.0) -> list[int]:
+    """SIGINT to each node's process group, then wait; SIGKILL what does not end."""
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+    codes = []
+    for p in procs:
+        try:
+            codes.append(p.wait(timeout=timeout))
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            codes.append(p.wait())
+    return codes
+
+
+def summarize(data: Collected, duration: float) -> dict[str, Any]:
+    phases = []
+    for name, _a, _b, ref in PHASES:
+        # A period belongs to the phase whose setpoint its command aimed at.
+        reps = [c for c in data.cycles if c.torque_reference == ref and c.period_start < duration]
+        if not reps:
+            phases.append({"phase": name, "periods": 0})
+            continue
+        t = sum(c.period for c in reps)
+        err_sq = sum(c.tracking_error ** 2 for c in reps)
+        mean_err = sum(c.integral_torque - c.torque_reference * c.period for c in reps) / t
+        load = sum(c.load_work for c in reps)
+        fly = sum(c.flywheel_energy_change for c in reps)
+        diss = sum(c.dissipated for c in reps)
+        inp = sum(c.input_work for c in reps)
+        if load > 0:  # driving: useful work out per flywheel energy spent
+            eff = load / -fly if fly < 0 else float("nan")
+        else:  # braking: energy recovered into the flywheel per energy taken from the vehicle
+            eff = fly / -load if load < 0 else float("nan")
+        phases.append({
+            "phase": name, "setpoint": ref, "periods": len(reps), "seconds": t,
+            "mean_torque_error": mean_err, "rms_torque_error": math.sqrt(err_sq / t),
+            "load_work_J": load, "flywheel_energy_change_J": fly, "dissipated_J": diss, "input_work_J": inp,
+            "efficiency": eff,
+        })
+    timing: dict[str, Any] = {}
+    if len(data.stamps) > 2:
+        ds = [b - a for a, b in zip(data.stamps, data.stamps[1:], strict=False)]
+        da = sorted(abs(b - a - sum(ds) / len(ds)) for a, b in zip(data.arrivals, data.arrivals[1:], strict=False))
+        span = data.stamps[-1] - data.stamps[0]
+        timing = {
+            "samples": len(data.stamps), "rate_hz": (len(data.stamps) - 1) / span if span > 0 else float("nan"),
+            "stamp_step_min_s": min(ds), "stamp_step_max_s": max(ds),
+            "arrival_jitter_p50_s": da[len(da) // 2], "arrival_jitter_p99_s": da[int(0.99 * (len(da) - 1))],
+        }
+    st = data.last_state
+    if st is not None:
+        timing.update({"overruns": int(st.overruns), "late_commands": int(st.late_commands),
+                       "watchdog_trips": int(st.watchdog_trips), "energy_residual_J": float(st.energy_residual)})
+    return {"duration": duration, "phases": phases, "timing": timing, "cycles": len(data.cycles)}
+
+
+def print_summary(s: dict[str, Any]) -> None:
+    print(f"cvt_sim demo: {s['duration']:.1f} s, {s['cycles']} periods")
+    print(f"{'phase':>22} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'load J':>11} "
+          f"{'flywheel dJ':>12} {'damper J':>11} {'eff.':>7}")
+    for p in s["phases"]:
+        if not p["periods"]:
+            print(f"{p['phase']:>22}   (no periods)")
+            continue
+        print(f"{p['phase']:>22} {p['setpoint']:9.1f} {p['periods']:7d} {p['mean_torque_error']:9.2f} "
+              f"{p['rms_torque_error']:9.2f} {p['load_work_J']:11.1f} {p['flywheel_energy_change_J']:12.1f} "
+              f"{p['dissipated_J']:11.1f} {p['efficiency']:7.2%}")
+    t = s["timing"]
+    if t:
+        print(f"timing: {t.get('samples', 0)} samples at {t.get('rate_hz', float('nan')):.2f} Hz; arrival jitter "
+              f"p50 {t.get('arrival_jitter_p50_s', float('nan')) * 1e3:.3f} ms, p99 "
+              f"{t.get('arrival_jitter_p99_s', float('nan')) * 1e3:.3f} ms; overruns {t.get('overruns')}, "
+              f"late commands {t.get('late_commands')}, watchdog trips {t.get('watchdog_trips')}; "
+              f"energy residual {t.get('energy_residual_J', float('nan')):.2e} J")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="demo", description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=12.0, help="simulated seconds (default 12)")
+    ap.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    ap.add_argument("--strategy", choices=("threshold", "optimal"), default="threshold")
+    ap.add_argument("--rate", type=float, default=1000.0, help="plant sample rate [Hz]")
+    ap.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    ap.add_argument("--log-dir", default="out/demo", help="node logs go here")
+    args = ap.parse_args(argv)
+    if not (math.isfinite(args.duration) and 0 < args.duration <= 3600):
+        ap.error(f"--duration = {args.duration!r} is out of range: allowed (0, 3600] s")
+
+    import rclpy
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64
+
+    from cvt_sim_interfaces.msg import CycleReport, PlantState
+
+    from .nodes.common import COMMAND_QOS, STREAM_QOS
+
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 200)))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    logs = Path(args.log_dir)
+    logs.mkdir(parents=True, exist_ok=True)
+    sim = ["-p", "use_sim_time:=true"] if args.clock == "lockstep" else []
+    times = [a * args.duration for _, a, _, _ in PHASES]
+    values = [v for _, _, _, v in PHASES]
+    fmt = lambda xs: "[" + ",".join(f"{x:.6f}" for x in xs) + "]"
+    cmds = {
+        "plant": [*node_command("plant"), "--ros-args", "-p", f"clock_mode:={args.clock}",
+                  "-p", f"publish_rate_hz:={args.rate}", "-p", f"load_torque:={DEMO_LOAD}"],
+        "controller": [*node_command("controller"), "--ros-args", "-p", f"strategy:={args.strategy}", *sim],
+        "setpoint": [*node_command("setpoint"), "--ros-args", "-p", "profile:=steps",
+                     "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}", "-p", "value:=600.0",
+                     *sim],
+    }
+    rclpy.init()
+    data = Collected()
+    node = Node("cvt_demo_monitor", parameter_overrides=[])
+    node.create_subscription(CycleReport, "/cvt/cycle", data.cycles.append, STREAM_QOS)
+    sim_now = [0.0]
+
+    def on_state(m: Any) -> None:
+        data.stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
+        data.arrivals.append(time.monotonic())
+        data.last_state = m
+    node.create_subscription(PlantState, "/cvt/state", on_state, STREAM_QOS)
+    node.create_subscription(Clock, "/clock", lambda m: sim_now.__setitem__(0, m.clock.sec + 1e-9 * m.clock.nanosec),
+                             STREAM_QOS)
+    node.create_subscription(Float64, "/cvt/torque_setpoint", lambda m: None, COMMAND_QOS)
+    procs = []
+    interrupted = False
+    try:
+        # Controller and setpoint first, so that the plant's first samples find them.
+        for name in ("setpoint", "controller", "plant"):
+            procs.append(start(cmds[name], logs / f"{name}.log", env))
+            if name == "controller":
+                time.sleep(0.5)
+        t0 = time.monotonic()
+        first_stamp = None
+        while True:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if data.stamps and first_stamp is None:
+                first_stamp = data.stamps[0]
+            if any(p.poll() is not None for p in procs):
+                print("a node exited early; see " + str(logs), file=sys.stderr)
+                break
+            elapsed_sim = (data.stamps[-1] - first_stamp) if data.stamps and first_stamp is not None else 0.0
+            if elapsed_sim >= args.duration or time.monotonic() - t0 > 20 + 5 * args.duration:
+                break
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        codes = stop(procs)
+        for _ in range(20):  # drain what is already on the wire
+            rclpy.spin_once(node, timeout_sec=0.01)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    summary = summarize(data, args.duration)
+    summary["clock"] = args.clock
+    summary["strategy"] = args.strategy
+    summary["exit_codes"] = dict(zip(("setpoint", "controller", "plant"), codes, strict=False))
+    summary["interrupted"] = interrupted
+    summary["logs"] = str(logs)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print_summary(summary)
+        print(f"node logs: {logs}; exit codes {summary['exit_codes']}")
+    return 0 if all(c == 0 for c in codes) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
