@@ -80,10 +80,9 @@ class RateLimitedLog:
             self._dropped[key] = self._dropped.get(key, 0) + 1
 
 
-def stamp_from_seconds(seconds: float) -> Any:
+def stamp_from_ns(ns: int) -> Any:
     from builtin_interfaces.msg import Time
 
-    ns = round(seconds * 1e9)
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
@@ -104,5 +103,10 @@ def spin_until_shutdown(node: Node, executor: Any = None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if rclpy.ok() and node.context.ok():
-            raise
+        # A take interrupted by SIGINT/SIGTERM can raise just before rclpy marks
+        # the context shut down: give the shutdown a moment to land.
+        for _ in range(50):
+            if not (rclpy.ok() and node.context.ok()):
+                return
+            time.sleep(0.01)
+        raise

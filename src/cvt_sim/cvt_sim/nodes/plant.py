@@ -51,7 +51,7 @@ from .common import (
     declare_model_parameters,
     refused,
     spin_until_shutdown,
-    stamp_from_seconds,
+    stamp_from_ns,
     validate_changes,
 )
 
@@ -69,6 +69,9 @@ class PlantNode(Node):
             read_only=True))
         self.declare_parameter("real_time_factor", 0.0, ParameterDescriptor(
             description="lockstep pacing: simulated/wall seconds; 0 = as fast as possible", read_only=True))
+        self.declare_parameter("lockstep_min_subscribers", 1, ParameterDescriptor(
+            description="lockstep: start once /cvt/state has this many subscribers (controller, recorder...)",
+            read_only=True))
         self.declare_parameter("command_timeout_periods", 3, ParameterDescriptor(
             description="watchdog: release both switches after this many periods without a command, >= 1"))
         rate = float(self.get_parameter("publish_rate_hz").value)
@@ -105,7 +108,8 @@ class PlantNode(Node):
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
         self.running = True
-        self.epoch = self.get_clock().now().nanoseconds / 1e9 if mode == "realtime" else 0.0
+        # Stamps = epoch (integer ns) + exact simulated time (integer ns): no float rounding.
+        self.epoch_ns = self.get_clock().now().nanoseconds if mode == "realtime" else 0
         self.thread = threading.Thread(target=self.run_guarded, name="cvt-plant", daemon=True)
         self.get_logger().info(
             f"plant: {mode} clock, {rate:g} Hz samples, period {self.params.pwm_period:g} s, "
@@ -123,7 +127,7 @@ class PlantNode(Node):
         with self.cond:
             self.commands_received += 1
             issued = float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
-            if issued > 0.0 and issued - self.epoch < self.plant.period_start - 1e-9:
+            if issued > 0.0 and issued - self.epoch_ns / 1e9 < self.plant.period_start - 1e-9:
                 self.late_commands += 1  # computed in an earlier period than the one now running
             if self.clock_mode == "lockstep":
                 self.command_queue.append(cmd)
@@ -163,7 +167,7 @@ class PlantNode(Node):
             self.watchdog_active = False
             self.watchdog_trips = 0
             if self.clock_mode == "realtime":
-                self.epoch = self.get_clock().now().nanoseconds / 1e9
+                self.epoch_ns = self.get_clock().now().nanoseconds
                 self.reset_wall = True
             self.cond.notify_all()
         response.success = True
@@ -203,6 +207,15 @@ class PlantNode(Node):
 
     def run_lockstep(self) -> None:
         sample_s = self.sample_ns / 1e9
+        # Nothing may be missed: start once a controller is matched both ways.
+        waited = 0.0
+        need = max(1, int(self.get_parameter("lockstep_min_subscribers").value))
+        while self.running and not (self.count_publishers("/cvt/pwm_cmd") > 0
+                                    and self.pub_state.get_subscription_count() >= need):
+            time.sleep(0.05)
+            waited += 0.05
+            if waited in (5.0,) or waited % 30.0 < 0.05 < waited:
+                self.get_logger().info("lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd")
         wall0 = time.monotonic()
         while self.running and rclpy.ok():
             with self.cond:
@@ -253,7 +266,7 @@ class PlantNode(Node):
         p = self.plant
         t = float(s.time[0])
         x = s.state[0]
-        stamp = stamp_from_seconds(self.epoch + t)
+        stamp = stamp_from_ns(self.epoch_ns + round(t * 1e9))
         y = float(s.spring_torque[0])
         damper = float(s.damper_torque[0])
         js = JointState()
@@ -290,7 +303,7 @@ class PlantNode(Node):
 
     def publish_cycle(self, r: PeriodReport) -> None:
         m = CycleReport()
-        m.header.stamp = stamp_from_seconds(self.epoch + r.start + r.duration)
+        m.header.stamp = stamp_from_ns(self.epoch_ns + round((r.start + r.duration) * 1e9))
         m.period_index = r.period_index
         m.period_start = r.start
         m.period = r.duration

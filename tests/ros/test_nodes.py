@@ -1,0 +1,242 @@
+"""The real executables as separate processes, checked on what crosses the wire.
+
+Runs on the private ROS_DOMAIN_ID that launch_scripts/test sets; discovery is
+confined to this host. Every process is started in its own process group and
+must exit 0 on SIGINT; none may be left behind.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
+
+from rcl_interfaces.srv import SetParameters  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+
+from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS  # noqa: E402
+from cvt_sim_interfaces.msg import CycleReport, PlantState  # noqa: E402
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+def exe(name: str) -> str:
+    from ament_index_python.packages import get_package_prefix
+
+    return str(Path(get_package_prefix("cvt_sim")) / "lib" / "cvt_sim" / name)
+
+
+class Nodes:
+    """Starts executables; on close sends SIGINT to each group and checks exit codes."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(self, name: str, *ros_args: str) -> subprocess.Popen[bytes]:
+        log = (self.tmp / f"{name}.log").open("wb")
+        p = subprocess.Popen([exe(name), "--ros-args", *ros_args], stdout=log, stderr=subprocess.STDOUT,
+                             start_new_session=True)
+        self.procs[name] = p
+        return p
+
+    def kill(self, name: str) -> None:
+        p = self.procs.pop(name)
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait(timeout=5)
+
+    def close(self) -> dict[str, int]:
+        codes = {}
+        for p in self.procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGINT)
+        for name, p in self.procs.items():
+            try:
+                codes[name] = p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                codes[name] = p.wait()
+        self.procs.clear()
+        return codes
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text(errors="replace")
+
+
+@pytest.fixture(scope="module")
+def ros() -> Iterator[None]:
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+@pytest.fixture
+def nodes(tmp_path: Path, ros: None) -> Iterator[Nodes]:
+    n = Nodes(tmp_path)
+    yield n
+    codes = n.close()
+    assert all(c == 0 for c in codes.values()), (codes, {k: n.log(k)[-2000:] for k in codes})
+
+
+class Probe:
+    """A test node: publishes setpoints, collects states and period reports."""
+
+    def __init__(self, name: str) -> None:
+        self.node = Node(name)
+        self.states: list[Any] = []
+        self.cycles: list[Any] = []
+        self.node.create_subscription(PlantState, "/cvt/state", self.states.append, STREAM_QOS)
+        self.node.create_subscription(CycleReport, "/cvt/cycle", self.cycles.append, STREAM_QOS)
+        self.setpoint_pub = self.node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
+
+    def spin_until(self, cond: Callable[[], bool], timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            rclpy.spin_once(self.node, timeout_sec=0.02)
+            if cond():
+                return True
+        return False
+
+    def publish_setpoint(self, value: float, seconds: float = 0.0) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            self.setpoint_pub.publish(Float64(data=value))
+            rclpy.spin_once(self.node, timeout_sec=0.02)
+            if time.monotonic() >= end:
+                return
+
+    def close(self) -> None:
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def probe(ros: None, request: pytest.FixtureRequest) -> Iterator[Probe]:
+    p = Probe("probe_" + request.node.name.replace("[", "_").replace("]", "").replace("-", "_")[:40])
+    yield p
+    p.close()
+
+
+def _driven_periods(probe: Probe, ref: float, n: int, timeout: float = 40.0) -> list[Any]:
+    """Keep the setpoint up until n periods have run with commands aimed at it.
+
+    Discovery between plant and controller takes 0.1 s or ~3 s here; until
+    then the plant's watchdog keeps the switches released.
+    """
+    def enough() -> bool:
+        probe.publish_setpoint(ref)
+        return sum(c.torque_reference == ref for c in probe.cycles) >= n
+    assert probe.spin_until(enough, timeout), [c.torque_reference for c in probe.cycles][-20:]
+    first = next(i for i, c in enumerate(probe.cycles) if c.torque_reference == ref)
+    return probe.cycles[first:]
+
+
+def _wait_subscribers(probe: Probe, timeout: float = 10.0) -> None:
+    assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, timeout), \
+        "the controller never subscribed to /cvt/torque_setpoint"
+
+
+def test_spring_torque_follows_the_setpoint(nodes: Nodes, probe: Probe) -> None:
+    # Standstill hold at the paper's 600 N*m load: the threshold rule tops the spring up each period.
+    nodes.start("controller")
+    _wait_subscribers(probe)
+    probe.publish_setpoint(600.0, 0.3)
+    nodes.start("plant", "-p", "publish_rate_hz:=200.0")
+    driven = _driven_periods(probe, 600.0, 40)
+    steady = driven[10:40]  # after the first pulses wound the spring up
+    assert all(c.torque_reference == 600.0 for c in steady), [c.torque_reference for c in steady]
+    mean = sum(c.integral_torque for c in steady) / sum(c.period for c in steady)
+    # The rule switches off at +1 % and the held spring sags a little within a period:
+    # the mean must lie within [-3 %, +1 %] of the setpoint.
+    assert 0.97 * 600.0 <= mean <= 1.01 * 600.0, mean
+    assert all(np.isfinite([c.tracking_error for c in probe.cycles]))
+    # Stamps are exact simulated times on the 200 Hz grid.
+    stamps = np.array([s.header.stamp.sec * 1_000_000_000 + s.header.stamp.nanosec for s in probe.states])
+    assert np.all(np.diff(stamps) == 5_000_000), np.unique(np.diff(stamps))
+
+
+def test_watchdog_fires_when_the_controller_dies(nodes: Nodes, probe: Probe) -> None:
+    nodes.start("controller")
+    _wait_subscribers(probe)
+    probe.publish_setpoint(600.0, 0.3)
+    nodes.start("plant", "-p", "publish_rate_hz:=100.0", "-p", "command_timeout_periods:=3")
+    _driven_periods(probe, 600.0, 10)
+    assert not probe.states[-1].watchdog_active
+    trips_before = probe.states[-1].watchdog_trips
+    nodes.kill("controller")
+    killed_at = len(probe.cycles)
+    assert probe.spin_until(lambda: bool(probe.states) and probe.states[-1].watchdog_active, 10.0)
+    # Released within its timeout: at most 3 periods plus the one running, after the last command.
+    assert len(probe.cycles) - killed_at <= 5
+    assert probe.states[-1].watchdog_trips == trips_before + 1
+    probe.states.clear()
+    probe.spin_until(lambda: len(probe.states) > 20, 5.0)
+    assert all(s.mode not in (0, 3) for s in probe.states)  # neither ENGAGED nor BRAKED any more
+    assert "watchdog: no command" in nodes.log("plant")
+
+
+def test_invalid_parameter_change_is_refused(nodes: Nodes, probe: Probe) -> None:
+    nodes.start("plant", "-p", "publish_rate_hz:=50.0")
+    client = probe.node.create_client(SetParameters, "/plant/set_parameters")
+    assert client.wait_for_service(timeout_sec=10.0)
+
+    def set_param(name: str, value: float) -> Any:
+        req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        fut = client.call_async(req)
+        probe.spin_until(fut.done, 10.0)
+        return fut.result().results[0]
+
+    bad = set_param("spring_rate", -5.0)  # refused by the descriptor's range (rclpy's message)
+    assert not bad.successful and "spring_rate" in bad.reason and "range" in bad.reason
+    bad = set_param("spring_rate", 0.0)  # inside the descriptor's closed range, refused by the model
+    assert not bad.successful and "spring_rate = 0.0 is out of range: allowed (0.0, inf]" in bad.reason
+    bad = set_param("damping_rate", float("nan"))
+    assert not bad.successful and "damping_rate" in bad.reason
+    good = set_param("load_torque", 450.0)
+    assert good.successful
+    assert probe.spin_until(lambda: bool(probe.states) and probe.states[-1].load_torque == 450.0, 5.0)
+
+
+def _lockstep_run(nodes: Nodes, name: str, periods: int) -> np.ndarray:
+    probe = Probe(name)  # fresh subscriptions: nothing queued from an earlier run
+    nodes.start("controller", "-p", "use_sim_time:=true")
+    _wait_subscribers(probe)
+    probe.publish_setpoint(600.0, 0.5)
+    nodes.start("plant", "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=100.0",
+                "-p", "lockstep_min_subscribers:=2")  # the controller and this probe
+    ok = probe.spin_until(lambda: len(probe.cycles) >= periods, 60.0)
+    assert ok, f"{len(probe.cycles)} periods: " + nodes.log("plant")[-800:] + nodes.log("controller")[-800:]
+    codes = nodes.close()
+    assert all(c == 0 for c in codes.values()), codes
+    rows = [(s.header.stamp.sec, s.header.stamp.nanosec, s.mode, s.flywheel_speed, s.output_speed,
+             s.spring_torque, s.deflection) for s in probe.states[: periods * 5]]
+    probe.close()
+    return np.array(rows, dtype=float)
+
+
+def test_two_lockstep_runs_are_identical(nodes: Nodes, ros: None) -> None:
+    a = _lockstep_run(nodes, "probe_lockstep_a", 30)
+    b = _lockstep_run(nodes, "probe_lockstep_b", 30)
+    # The probe's own discovery may miss a first sample or two; compare by stamp.
+    ra = {(r[0], r[1]): r for r in a}
+    rb = {(r[0], r[1]): r for r in b}
+    common = sorted(set(ra) & set(rb))
+    assert len(common) >= 145
+    assert all(np.array_equal(ra[k], rb[k]) for k in common)
+    assert np.max(a[:, 5]) > 500.0  # the controller did drive the spring
+
+
+def test_bad_startup_parameters_fail_clearly(tmp_path: Path) -> None:
+    r = subprocess.run([exe("plant"), "--ros-args", "-p", "clock_mode:=sundial"], capture_output=True,
+                       text=True, timeout=30)
+    assert r.returncode != 0 and "clock_mode = 'sundial' is not allowed" in (r.stdout + r.stderr)
