@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
@@ -90,23 +91,45 @@ def seconds_from_stamp(stamp: Any) -> float:
     return float(stamp.sec) + float(stamp.nanosec) * 1e-9
 
 
-def spin_until_shutdown(node: Node, executor: Any = None) -> None:
-    """Spin until SIGINT/SIGTERM; an error raised while ROS is already shutting down is the shutdown."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+def run_node(make: "Callable[[], Node]", name: str, args: list[str] | None = None) -> None:
+    """``main`` of every node: init, spin until SIGINT/SIGTERM, stop, destroy, shut down.
 
+    A ValueError while constructing (a bad start-up parameter) is printed with
+    its reason and the process exits 2.
+    """
+    import signal
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    # Our own SIGINT/SIGTERM handling, so that background threads stop before
+    # the ROS context goes (rclpy's handler would shut it down under them).
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+    node = None
     try:
-        if executor is None:
-            rclpy.spin(node)
-        else:
-            executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        node = make()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)  # returns often enough for the handler to run
+    except KeyboardInterrupt:
         pass
-    except Exception:
-        # A take interrupted by SIGINT/SIGTERM can raise just before rclpy marks
-        # the context shut down: give the shutdown a moment to land.
-        for _ in range(50):
-            if not (rclpy.ok() and node.context.ok()):
-                return
-            time.sleep(0.01)
-        raise
+    except ValueError as exc:
+        if node is not None:
+            raise
+        print(f"{name}: {exc}")
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            stop = getattr(node, "stop", None)
+            if callable(stop):
+                stop()  # background threads first, before their publishers go
+            node.destroy_node()
+        rclpy.try_shutdown()

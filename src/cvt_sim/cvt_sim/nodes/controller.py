@@ -23,7 +23,6 @@ import math
 from typing import Any
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -40,7 +39,7 @@ from .common import (
     accepted,
     declare_model_parameters,
     refused,
-    spin_until_shutdown,
+    run_node,
     validate_changes,
 )
 
@@ -142,18 +141,7 @@ class ControllerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        spin_until_shutdown(node)
-    except ValueError as exc:
-        print(f"controller: {exc}")
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ControllerNode, "controller", args)
 
 
 if __name__ == "__main__":

@@ -30,7 +30,6 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -50,7 +49,7 @@ from .common import (
     accepted,
     declare_model_parameters,
     refused,
-    spin_until_shutdown,
+    run_node,
     stamp_from_ns,
     validate_changes,
 )
@@ -328,24 +327,7 @@ class PlantNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PlantNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spin_until_shutdown(node, executor)
-    except ValueError as exc:
-        if node is None:
-            print(f"plant: {exc}")
-            raise SystemExit(2) from None
-        raise
-    finally:
-        if node is not None:
-            node.stop()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.try_shutdown()
+    run_node(PlantNode, "plant", args)
 
 
 if __name__ == "__main__":

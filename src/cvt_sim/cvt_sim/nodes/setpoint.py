@@ -17,13 +17,12 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
-import rclpy
 import yaml
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
-from .common import COMMAND_QOS, spin_until_shutdown
+from .common import COMMAND_QOS, run_node
 
 PROFILES = ("constant", "steps", "ramp", "sine", "table")
 Profile = Callable[[float], float]
@@ -133,18 +132,7 @@ class SetpointNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SetpointNode()
-        spin_until_shutdown(node)
-    except ValueError as exc:
-        print(f"setpoint: {exc}")
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SetpointNode, "setpoint", args)
 
 
 if __name__ == "__main__":
