@@ -32,10 +32,6 @@ GRID_STEP_PERCENT = 0.0125
 GRID_RANGE_PERCENT = (0.5, 0.7)
 
 
-def _first_period_plant(params: Parameters) -> Plant:
-    return Plant(params)
-
-
 def first_period_error(plant: Plant, on_percent: float) -> float:
     """||y - Tout||_L2(0, dt) of the first period for an on-time in % of the period.
 
@@ -59,7 +55,7 @@ class Table2Row:
 
 
 def table2(params: Parameters | None = None) -> list[Table2Row]:
-    plant = _first_period_plant(params or Parameters())
+    plant = Plant(params or Parameters())
     return [Table2Row(pct, first_period_error(plant, pct), ref) for pct, ref in PAPER_TABLE2]
 
 
@@ -94,7 +90,7 @@ def table3(params: Parameters | None = None, *, zetas: tuple[float, ...] | None 
     grid = percent_grid()
     refs = {z: (ts, e) for z, ts, e in PAPER_TABLE3}
     for zeta in zetas or tuple(refs):
-        plant = _first_period_plant(base.with_damping_ratio(zeta))
+        plant = Plant(base.with_damping_ratio(zeta))
         errs = np.array([first_period_error(plant, g) for g in grid])
         i = int(np.argmin(errs))
         ct, ce = minimize_on_grid(lambda pct: first_period_error(plant, pct),

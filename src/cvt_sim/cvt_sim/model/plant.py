@@ -205,7 +205,7 @@ def _root_past(g: Callable[[float], float], a: float, b: float) -> float:
     (a ratchet that locks while the output still creeps forward).
     """
     if g(a) <= 0.0:
-        return a  # the exact start value was > 0: the crossing is at a, to rounding
+        return a  # the scan (vectorized) said > 0, the scalar path says not: a, to rounding
     r = float(brentq(g, a, b, xtol=EVENT_XTOL))
     step = EVENT_XTOL
     while g(r) > 0.0 and r < b:
@@ -217,9 +217,9 @@ def _root_past(g: Callable[[float], float], a: float, b: float) -> float:
 def _bracketed_root(g: Callable[[float], float], a: float, b: float) -> float | None:
     """A root of g in [a, b] if g changes sign there as evaluated, else None.
 
-    Scan values at a piece's start come from z exactly while g goes through
-    the basis sum, so a derivative that is ~0 at an endpoint may disagree in
-    sign by rounding: then the stationary point is the endpoint itself.
+    The scan's vectorized values and this scalar evaluation round differently,
+    so a derivative that is ~0 at an endpoint may disagree in sign: then the
+    stationary point is the endpoint itself.
     """
     ga, gb = g(a), g(b)
     if ga == 0.0:
@@ -305,7 +305,7 @@ class Plant:
         self._changes: list[ModeChange] = []
         self._periods: list[PeriodReport] = []
         self.mode = self._resolve_mode(self._actuator_on())
-        self._events_this_period = 0
+        self._events_at_instant = 0
 
     def clone(self) -> "Plant":
         """An independent copy sharing the (immutable) mode tables: a predictor."""
@@ -330,7 +330,7 @@ class Plant:
         trial.period_start_ns = round(trial.time * 1e9)
         trial.offset = 0.0
         trial._acc = _PeriodAccumulator(trial.time, trial.stored())
-        trial._events_this_period = 0
+        trial._events_at_instant = 0
         return trial.run_periods([command]).periods[0]
 
     def actuated_torque(self, actuator: Actuator) -> "Callable[[float], float]":
@@ -400,19 +400,11 @@ class Plant:
     def period_end(self) -> float:
         return (self.period_start_ns + self.command.period_ns) / 1e9
 
-    @property
-    def switch_time(self) -> float:
-        """When the actuator switches off in the current period [s]."""
-        return self.period_start + self.command.on_time
-
     def stored(self) -> StoredEnergy:
         return stored_energy(self.params, self.state)
 
     def spring_torque(self) -> float:
         return self.params.spring_rate * float(self.state[TH2] - self.state[TH3])
-
-    def omega2(self) -> float:
-        return float(omega2_row(self.mode)[:N_STATE] @ self.state)
 
     def sample(self) -> Samples:
         """The current state as a one-row :class:`Samples`."""
@@ -576,7 +568,7 @@ class Plant:
         self.period_index += 1
         self.period_start_ns += self.command.period_ns
         self.offset = 0.0
-        self._events_this_period = 0
+        self._events_at_instant = 0
         if self.pending is not None:
             self.command = self.pending
             self.pending = None
@@ -622,7 +614,7 @@ class Plant:
         o = N_AUG
 
         tau_end, event = tau, None
-        dwell = self._events_this_period >= 2  # a flip-flop at this instant: hold for MIN_DWELL
+        dwell = self._events_at_instant >= 2  # a flip-flop at this instant: hold for MIN_DWELL
         if dwell and not no_events and tau > MIN_DWELL:
             return self._propagate(off0 + MIN_DWELL, ts, cursor, out, no_events=True)
         if tables.events and not no_events:
@@ -682,10 +674,10 @@ class Plant:
         if self.mode is Mode.STALLED:
             self.state[W1] = 0.0  # held at rest exactly (the basis sum rounds)
         if event is None:
-            self._events_this_period = 0
+            self._events_at_instant = 0
         else:
-            self._events_this_period = self._events_this_period + 1 if tau_end < 1e-12 else 0
-            if self._events_this_period > MAX_EVENTS_AT_ONE_INSTANT:
+            self._events_at_instant = self._events_at_instant + 1 if tau_end < 1e-12 else 0
+            if self._events_at_instant > MAX_EVENTS_AT_ONE_INSTANT:
                 raise RuntimeError(f"Zeno chattering: {MAX_EVENTS_AT_ONE_INSTANT} state events at "
                                    f"t = {self.time!r} s in mode {self.mode.name}")
             if event.target is Mode.FREE or self.mode is Mode.FREE:

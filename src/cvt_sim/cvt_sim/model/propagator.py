@@ -97,7 +97,6 @@ class ModePropagator:
             mats.append(g)
             power = power @ t11
         # The constant term (j = 0) is the identity's share: increments drop it.
-        self._g0 = mats[0]
         mats = mats[1:]
         self.n_poly = len(mats)  # polynomial increments t^j / j!, j = 1..n_poly
 
@@ -209,10 +208,6 @@ class ModePropagator:
         """exp(M t)."""
         inc: FloatArray = np.tensordot(np.array(self.basis(t)), self.basis_matrices, axes=1)
         return np.eye(self.matrix.shape[0]) + inc
-
-    def increments(self, z0: FloatArray) -> FloatArray:
-        """H = G @ z0, shape (n_basis, n): then z(t) = z0 + d(t) @ H."""
-        return self.basis_matrices @ z0
 
     def output_operator(self, c: FloatArray) -> FloatArray:
         """K, shape (n_out * n_basis, n): (K @ z0).reshape(n_out, n_basis) = ((G @ z0) @ c).T.

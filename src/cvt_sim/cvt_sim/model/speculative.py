@@ -235,5 +235,5 @@ def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, 
     plant.state = z[n, :N_STATE].copy()
     plant.offset = 0.0
     plant.mode = Mode.ENGAGED
-    plant._events_this_period = 0
+    plant._events_at_instant = 0
     return n, cursor

@@ -113,7 +113,8 @@ class ControllerNode(Node):
         model.set_torques(load_torque=msg.load_torque, input_torque=msg.input_torque)
         model.offset = min(float(msg.time_in_period), self.current.period)
         model.set_state(x)
-        # Where will the machine be when the next period starts?
+        # Where will the machine be when the next period starts? (advance_to closes
+        # the period there, so the model then stands at that period's start.)
         model.advance_to(model.period_end)
         self.sent_for = k
         cmd = self.decide(model, period)
@@ -131,8 +132,6 @@ class ControllerNode(Node):
         if ref == 0.0:
             return PwmCommand(Actuator.NONE, 0.0, period, 0.0)
         actuator = Actuator.CLUTCH if ref > 0 else Actuator.BRAKE
-        model.period_start_ns = round(model.time * 1e9)
-        model.offset = 0.0
         if self.strategy == "optimal":
             on, _ = optimal_on_time(model, ref, period=period, actuator=actuator, grid=24)
         else:
