@@ -159,7 +159,8 @@ def test_spring_torque_follows_the_setpoint(nodes: Nodes, probe: Probe) -> None:
     # The rule caps each pulse at +1 %, but the held output keeps oscillating about
     # its equilibrium (the paper's Lemma 1: 2.17 rad/s, zeta 0.06) and swings the
     # spring torque within a period; means seen in repeated runs: 585-625 N*m.
-    assert 0.95 * 600.0 <= mean <= 1.05 * 600.0, mean
+    assert 0.95 * 600.0 <= mean <= 1.05 * 600.0, (mean, [(c.period_index, c.actuator, round(c.on_time * 1e6),
+                                                       round(c.integral_torque / c.period)) for c in driven[:40]])
     assert all(np.isfinite([c.tracking_error for c in probe.cycles]))
     # Stamps are exact simulated times on the 200 Hz grid.
     stamps = np.array([s.header.stamp.sec * 1_000_000_000 + s.header.stamp.nanosec for s in probe.states])

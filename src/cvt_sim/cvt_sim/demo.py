@@ -33,7 +33,6 @@ class Collected:
     stamps: list[float] = field(default_factory=list)
     arrivals: list[float] = field(default_factory=list)
     last_state: Any = None
-    setpoints: int = 0
 
 
 def node_command(name: str) -> list[str]:
@@ -142,12 +141,10 @@ def main(argv: list[str] | None = None) -> int:
 
     import rclpy
     from rclpy.node import Node
-    from rosgraph_msgs.msg import Clock
-    from std_msgs.msg import Float64
 
     from cvt_sim_interfaces.msg import CycleReport, PlantState
 
-    from .nodes.common import COMMAND_QOS, STREAM_QOS
+    from .nodes.common import STREAM_QOS
 
     env = dict(os.environ)
     env.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 200)))
@@ -171,16 +168,12 @@ def main(argv: list[str] | None = None) -> int:
     data = Collected()
     node = Node("cvt_demo_monitor", parameter_overrides=[])
     node.create_subscription(CycleReport, "/cvt/cycle", data.cycles.append, STREAM_QOS)
-    sim_now = [0.0]
 
     def on_state(m: Any) -> None:
         data.stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
         data.arrivals.append(time.monotonic())
         data.last_state = m
     node.create_subscription(PlantState, "/cvt/state", on_state, STREAM_QOS)
-    node.create_subscription(Clock, "/clock", lambda m: sim_now.__setitem__(0, m.clock.sec + 1e-9 * m.clock.nanosec),
-                             STREAM_QOS)
-    node.create_subscription(Float64, "/cvt/torque_setpoint", lambda m: None, COMMAND_QOS)
     procs = []
     interrupted = False
     try:

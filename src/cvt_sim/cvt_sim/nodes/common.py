@@ -98,6 +98,7 @@ def run_node(make: "Callable[[], Node]", name: str, args: list[str] | None = Non
     its reason and the process exits 2.
     """
     import signal
+    import threading
 
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -107,8 +108,12 @@ def run_node(make: "Callable[[], Node]", name: str, args: list[str] | None = Non
     # the ROS context goes (rclpy's handler would shut it down under them).
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
 
+    # The handler only sets a flag: an exception raised from it inside rclpy's C++
+    # (a take in progress) comes out as an unrelated RuntimeError.
+    stop_requested = threading.Event()
+
     def interrupt(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
+        stop_requested.set()
 
     signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
@@ -117,8 +122,8 @@ def run_node(make: "Callable[[], Node]", name: str, args: list[str] | None = Non
         node = make()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)  # returns often enough for the handler to run
+        while rclpy.ok() and not stop_requested.is_set():
+            executor.spin_once(timeout_sec=0.1)  # returns often enough to see the flag
     except KeyboardInterrupt:
         pass
     except ValueError as exc:

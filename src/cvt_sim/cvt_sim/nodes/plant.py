@@ -87,7 +87,6 @@ class PlantNode(Node):
         self.plant = Plant(self.params, PwmCommand(period=self.params.pwm_period))
         self.lock = threading.Lock()
         self.log = RateLimitedLog(self)
-        self.commands_received = 0
         self.command_queue: list[PwmCommand] = []
         self.last_command_period = 0
         self.watchdog_active = False
@@ -124,10 +123,12 @@ class PlantNode(Node):
             self.log.warn("bad_command", f"PWM command refused: {exc}")
             return
         with self.cond:
-            self.commands_received += 1
             issued = float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
-            if issued > 0.0 and issued - self.epoch_ns / 1e9 < self.plant.period_start - 1e-9:
-                self.late_commands += 1  # computed in an earlier period than the one now running
+            # Real time: a command computed in an earlier period than the one now
+            # running missed its boundary. (Lockstep waits for it: never late.)
+            if self.clock_mode == "realtime" and issued > 0.0 \
+                    and issued - self.epoch_ns / 1e9 < self.plant.period_start - 1e-9:
+                self.late_commands += 1
             if self.clock_mode == "lockstep":
                 self.command_queue.append(cmd)
             else:
@@ -160,7 +161,6 @@ class PlantNode(Node):
         with self.cond:
             self.plant.reset(PwmCommand(period=self.plant.params.pwm_period))
             self.sample_index = 0
-            self.commands_received = 0
             self.command_queue.clear()
             self.last_command_period = 0
             self.watchdog_active = False
