@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from .modes import Actuator
 from .params import FIELD_BY_NAME
@@ -22,6 +22,7 @@ class PwmCommand:
     on_time: float = 0.0
     period: float = 0.05
     torque_reference: float = 0.0
+    _period_ns: int = field(init=False, repr=False, compare=False, default=0)
 
     def __post_init__(self) -> None:
         try:
@@ -42,6 +43,8 @@ class PwmCommand:
         if isinstance(ref, bool) or not isinstance(ref, (int, float)) or not math.isfinite(ref):
             raise ValueError(f"torque_reference = {ref!r} must be a finite number [N*m]")
         object.__setattr__(self, "torque_reference", float(ref))
+        # Computed once: the plant asks for it for every period it runs.
+        object.__setattr__(self, "_period_ns", max(1, round(period * 1e9)))
 
     @classmethod
     def from_duty(cls, actuator: Actuator, duty: float, period: float = 0.05,
@@ -56,7 +59,7 @@ class PwmCommand:
     @property
     def period_ns(self) -> int:
         """The period on ROS's nanosecond grid (what the plant uses)."""
-        return max(1, round(self.period * 1e9))
+        return self._period_ns
 
     @property
     def duty(self) -> float:

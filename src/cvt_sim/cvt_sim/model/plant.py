@@ -178,23 +178,39 @@ class _ModeTables:
     abs_full_t: FloatArray = field(default_factory=lambda: np.zeros(0))  # |full|^T, for rounding scales
 
 
-class _SampleSink:
-    """Collects sample rows of one advance; built into :class:`Samples` once."""
+_COL_Y, _COL_YD, _COL_SLIP, _COL_W2 = 0, 1, 2, 3  # output columns (after the 7 state columns)
+_N_COMMON = N_AUG + 4  # state and the outputs every mode has
 
-    def __init__(self) -> None:
-        self.times: list[FloatArray] = []
-        self.rows: list[FloatArray] = []
-        self.modes: list[np.ndarray] = []
+
+class _SampleSink:
+    """Collects the sample rows of one advance into one preallocated buffer.
+
+    Samples arrive in time order; writing each piece straight into its place
+    saves a concatenation of the whole run (the largest single cost of a
+    long batch run). ``capacity`` is the number of requested times.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.times = np.empty(capacity)
+        self.rows = np.empty((_N_COMMON, capacity))
+        self.modes = np.empty(capacity, dtype=int)
+        self.n = 0
+
+    def reserve(self, times: FloatArray, mode: "int | np.ndarray") -> FloatArray:
+        """Claim the next ``len(times)`` slots; returns their (_N_COMMON, m) rows to fill."""
+        a, b = self.n, self.n + times.size
+        if b > self.times.size:
+            raise AssertionError("more samples than requested times")  # a bug, not bad input
+        self.times[a:b] = times
+        self.modes[a:b] = mode
+        self.n = b
+        return self.rows[:, a:b]
 
     def add(self, times: FloatArray, rows: FloatArray, mode: "int | np.ndarray") -> None:
         """``rows``: (>= _N_COMMON, len(times)), one column per time; one mode or one per time."""
-        self.times.append(times)
-        self.rows.append(rows[:_N_COMMON])
-        self.modes.append(np.broadcast_to(np.asarray(mode, dtype=int), times.shape))
+        self.reserve(times, mode)[:] = rows[:_N_COMMON]
 
 
-_COL_Y, _COL_YD, _COL_SLIP, _COL_W2 = 0, 1, 2, 3  # output columns (after the 7 state columns)
-_N_COMMON = N_AUG + 4  # state and the outputs every mode has
 
 
 def _root_past(g: Callable[[float], float], a: float, b: float) -> float:
@@ -408,7 +424,7 @@ class Plant:
 
     def sample(self) -> Samples:
         """The current state as a one-row :class:`Samples`."""
-        sink = _SampleSink()
+        sink = _SampleSink(1)
         self._sample_now(np.array([self.time]), sink)
         return self._rows_to_samples(sink)
 
@@ -427,7 +443,7 @@ class Plant:
             raise ValueError(f"sample_times must be sorted and lie within [{self.time!r}, {t_end!r}] [s]")
         self._changes = []
         self._periods = []
-        sink = _SampleSink()
+        sink = _SampleSink(ts.size)
         cursor = self._advance(t_end, ts, 0, sink)
         if cursor < ts.size:  # samples exactly at t_end: the state now reached
             self._sample_now(ts[cursor:], sink)
@@ -441,9 +457,10 @@ class Plant:
         """
         self._changes = []
         self._periods = []
-        sink = _SampleSink()
         t_final = (self.period_start_ns + sum(c.period_ns for c in commands)) / 1e9
         ts = sample_grid(self.time, t_final, sample_interval) if sample_interval else np.zeros(0)
+        grid_step = round(sample_interval * 1e9) / 1e9 if sample_interval else None
+        sink = _SampleSink(ts.size)
         cursor = 0
         i = 0
         block = speculative.BLOCK_MIN  # grows while speculation holds, shrinks when it fails
@@ -452,7 +469,8 @@ class Plant:
             self._apply_now(commands[i])
             n = speculative.eligible(commands, i, block) if self.pending is None and skip == 0 else 0
             if n > 1:
-                done, cursor = speculative.run_block(self, commands[i:i + n], ts, cursor, sink)
+                done, cursor = speculative.run_block(self, commands[i:i + n], ts, cursor, sink,
+                                                     grid_step=grid_step)
                 block = min(2 * block, speculative.BLOCK_MAX) if done == n else speculative.BLOCK_MIN
                 if done:
                     i += done
@@ -576,15 +594,15 @@ class Plant:
         self._set_mode(self._resolve_mode(self._actuator_on()), "period")
 
     def _rows_to_samples(self, sink: "_SampleSink") -> Samples:
-        if not sink.times:
+        n = sink.n
+        if n == 0:
             return Samples.empty()
-        t = np.concatenate(sink.times)
-        v = np.concatenate(sink.rows, axis=1).T
-        mode = np.concatenate(sink.modes)
+        v = sink.rows[:, :n]
         o = N_AUG
-        return Samples(time=t, state=v[:, :N_STATE].copy(), omega2=v[:, o + _COL_W2].copy(), mode=mode,
-                       spring_torque=v[:, o + _COL_Y].copy(),
-                       damper_torque=self.params.damping_rate * v[:, o + _COL_SLIP])
+        # Views of the one buffer; state is its transposed (column-major) view.
+        return Samples(time=sink.times[:n], state=v[:N_STATE].T, omega2=v[o + _COL_W2], mode=sink.modes[:n],
+                       spring_torque=v[o + _COL_Y],
+                       damper_torque=self.params.damping_rate * v[o + _COL_SLIP])
 
     def _propagate(self, off_target: float, ts: FloatArray, cursor: int, out: "_SampleSink",
                    no_events: bool = False) -> int:

@@ -27,6 +27,7 @@ if TYPE_CHECKING:
 
     from .commands import PwmCommand
     from .plant import Plant, _SampleSink
+    from .propagator import ModePropagator
 
 BLOCK_MIN, BLOCK_MAX = 4, 256
 _SCAN = 0.5  # the sequential path's two-point scan bound on rate * tau
@@ -44,12 +45,47 @@ def eligible(commands: "Sequence[PwmCommand]", start: int, limit: int) -> int:
     return n
 
 
+def _uniform_samples(prop: "ModePropagator", hz: FloatArray, z0: FloatArray, rel0: FloatArray,
+                     count: int, step: float) -> FloatArray:
+    """States at rel0 + j * step (j < count) into each of n pieces of one LTI mode.
+
+    The first sample of each piece comes from the basis; the rest follow
+    exactly as x_j = x_0 + (Phi(h)^j - I) x_0, the power increments built
+    once per mode and step (a few 7x7 products) instead of count basis
+    evaluations per piece. Returns (n, count, N_STATE).
+    """
+    n = z0.shape[0]
+    x0 = z0.copy()
+    x0[:, :N_STATE] += np.einsum("ncb,bn->nc", hz[:, :N_STATE, :], prop.basis_rows(rel0))
+    d = _power_increments(prop, step, count)  # (count, N_STATE, N_AUG)
+    out = (x0 @ d.reshape(count * N_STATE, N_AUG).T).reshape(n, count, N_STATE)  # one BLAS product
+    out += x0[:, None, :N_STATE]
+    return out
+
+
+def _power_increments(prop: "ModePropagator", step: float, count: int) -> FloatArray:
+    """Phi(h)^j - I for j < count, state rows only; cached on the propagator."""
+    cache: dict[float, FloatArray] = prop.__dict__.setdefault("_power_increments", {})
+    d = cache.get(step)
+    if d is None or d.shape[0] < count:
+        inc = np.tensordot(np.array(prop.basis(step)), prop.basis_matrices, axes=1)  # Phi(h) - I
+        m = max(count, 64)
+        full = np.zeros((m, N_AUG, N_AUG))
+        for j in range(1, m):
+            # Phi^j - I = (Phi^(j-1) - I) + inc (I + (Phi^(j-1) - I)): increments stay small-exact.
+            full[j] = full[j - 1] + inc + inc @ full[j - 1]
+        d = full[:, :N_STATE, :].copy()
+        cache[step] = d
+    return d[:count]
+
+
 def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, cursor: int,
-              sink: "_SampleSink") -> tuple[int, int]:
+              sink: "_SampleSink", grid_step: float | None = None) -> tuple[int, int]:
     """Run as many of ``commands`` as pass the checks; returns (accepted, cursor).
 
     Call with the plant at the start of the first command's period, that
-    command already applied (mode ENGAGED).
+    command already applied (mode ENGAGED). ``grid_step`` [s]: the sample
+    times are a uniform grid of that spacing (enables the one-step recursion).
     """
     from .energy import StoredEnergy
     from .plant import (
@@ -57,7 +93,6 @@ def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, 
         _COL_W2,
         _COL_Y,
         _COL_YD,
-        _N_COMMON,
         ModeChange,
         PeriodReport,
         _bracketed_root,
@@ -89,8 +124,9 @@ def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, 
     # I + increment holds a short pulse's small entries to full relative precision.
     eye = np.eye(N_AUG)
     step = (eye + inc_off) @ (eye + inc_on)
-    for i in range(k):
-        z[i + 1] = step[i] @ z[i]
+    z_rows = list(z)  # row views: ndarray.dot(out=) on views is the cheapest call per step
+    for s_i, z_i, z_next in zip(list(step), z_rows[:-1], z_rows[1:], strict=True):
+        s_i.dot(z_i, out=z_next)
     z_sw = z[:-1] + np.einsum("kij,kj->ki", inc_on, z[:-1])
 
     # What the speculation assumed; the first period breaking it ends the block.
@@ -159,17 +195,21 @@ def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, 
             rel[sseg, slot] = t_samp[sidx] - t0[sseg]
             valid = np.zeros((n, lmax), dtype=bool)
             valid[sseg, slot] = True
-            fs = prop.basis_rows(rel.ravel()).reshape(nb, n, lmax).transpose(1, 0, 2)
-            xs = hz[:, :N_STATE, :] @ fs
-            xs += z0[:, :N_STATE, None]
-            xs = xs.transpose(1, 0, 2).reshape(N_STATE, -1)[:, valid.ravel()]
+            if grid_step is not None and lmax > 2:
+                xs = _uniform_samples(prop, hz, z0, rel[:, 0], lmax, grid_step)[valid].T
+            else:
+                fs = prop.basis_rows(rel.ravel()).reshape(nb, n, lmax).transpose(1, 0, 2)
+                xs = hz[:, :N_STATE, :] @ fs
+                xs += z0[:, :N_STATE, None]
+                xs = xs.transpose(1, 0, 2).reshape(N_STATE, -1)[:, valid.ravel()]
         else:
             xs = np.zeros((N_STATE, 0))
         parts.append((int_y, int_y2, diss, peak, low, sidx, xs))
 
     # Samples in time order: scatter both groups back.
     if t_samp.size:
-        rows = np.empty((_N_COMMON, t_samp.size))
+        # Written in place into the run's sample buffer (every one of its rows).
+        rows = sink.reserve(t_samp, np.where(in_on, int(Mode.ENGAGED), int(Mode.HELD)))
         for part in parts:
             rows[:N_STATE, part[5]] = part[6]
         rows[N_STATE] = plant.input_torque
@@ -181,7 +221,6 @@ def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, 
         rows[o + _COL_YD] = p.spring_rate * slip
         rows[o + _COL_SLIP] = slip
         rows[o + _COL_W2] = w2
-        sink.add(t_samp, rows, np.where(in_on, int(Mode.ENGAGED), int(Mode.HELD)))
     cursor = stop
 
     # Reports, mode changes and the energy account, period by period.
@@ -211,20 +250,24 @@ def run_block(plant: "Plant", commands: "Sequence[PwmCommand]", ts: FloatArray, 
     # The first period carries what the sequential path had accumulated at its start.
     a_y, a_y2, a_d, a_pk, a_lo = acc.int_y, acc.int_y2, acc.dissipated, acc.peak, acc.low
     a_in, a_load, a_changes, a_start = acc.input_work, acc.load_work, acc.mode_changes, acc.stored_start
+    # Thousands of small records: tuple.__new__ skips the NamedTuple constructors'
+    # Python-level __new__ (same objects, a third of the cost).
+    new = tuple.__new__
+    engaged, held = Mode.ENGAGED, Mode.HELD
     for i in range(n):
         cmd = commands[i]
-        changes.append(ModeChange(t_sw_l[i], Mode.ENGAGED, Mode.HELD, "switch_off"))
+        changes.append(new(ModeChange, (t_sw_l[i], engaged, held, "switch_off")))
         iy, iy2 = a_y + int_y[i], a_y2 + int_y2[i]
         ref = cmd.torque_reference
         err_sq = iy2 - 2.0 * ref * iy + ref * ref * period
-        end = StoredEnergy(e_fly[i], e_out[i], e_spr[i])
-        reports.append(PeriodReport(
+        end = new(StoredEnergy, (e_fly[i], e_out[i], e_spr[i]))
+        reports.append(new(PeriodReport, (
             index + i, starts_l[i], period, cmd, iy, iy2, max(a_pk, peak[i]), min(a_lo, low[i]),
             math.sqrt(err_sq) if err_sq > 0.0 else 0.0, a_in + w_in_l[i], a_load + w_load_l[i],
             a_d + diss[i], a_start, end, a_changes + 1,
-        ))
+        )))
         # The next period opens with the clutch on again, as _close_period resolves it.
-        changes.append(ModeChange(starts_l[i + 1], Mode.HELD, Mode.ENGAGED, "period"))
+        changes.append(new(ModeChange, (starts_l[i + 1], held, engaged, "period")))
         a_y = a_y2 = a_d = a_in = a_load = 0.0
         a_pk, a_lo, a_changes, a_start = -math.inf, math.inf, 1, end
     plant.period_index = index + n
