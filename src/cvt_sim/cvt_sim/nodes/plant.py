@@ -16,6 +16,9 @@ Clocks (``clock_mode``):
   deadlines; sample k is the exact state at k / publish_rate_hz, stamped
   with the start time plus that, and published even when the wake-up is
   late (counted as an overrun): simulated time is never lost or gained.
+  The simulation thread asks for SCHED_FIFO at ``thread_priority`` (as
+  ros2_control's controller manager does) and carries on, with a warning,
+  where the system refuses it.
 - ``lockstep``: publishes ``/clock``; runs a PWM period once the command
   for it has arrived (the one a controller sends in answer to the previous
   period's first sample), as fast as it can or at ``real_time_factor``.
@@ -24,10 +27,14 @@ Clocks (``clock_mode``):
 from __future__ import annotations
 
 import math
+import os
+import sys
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
@@ -57,6 +64,44 @@ from .common import (
 JOINTS = ["flywheel", "spring_input", "output"]
 
 
+class Lateness:
+    """Wake-up and publish lateness against each sample's deadline, over the last 2^16 samples [s]."""
+
+    SIZE = 1 << 16
+
+    def __init__(self) -> None:
+        self.woke = np.zeros(self.SIZE)
+        self.published = np.zeros(self.SIZE)
+        self.n = 0
+
+    def add(self, woke: float, published: float) -> None:
+        i = self.n % self.SIZE
+        self.woke[i] = woke
+        self.published[i] = published
+        self.n += 1
+
+    def summary(self) -> str:
+        m = min(self.n, self.SIZE)
+        if m == 0:
+            return "no samples"
+        w = np.percentile(self.woke[:m], [50, 99]) * 1e6
+        p = np.percentile(self.published[:m], [50, 99]) * 1e6
+        return (f"last {m} samples: woke p50 {w[0]:.0f} us, p99 {w[1]:.0f} us, max {self.woke[:m].max() * 1e6:.0f} us; "
+                f"published p50 {p[0]:.0f} us, p99 {p[1]:.0f} us, max {self.published[:m].max() * 1e6:.0f} us late")
+
+
+@dataclass
+class Prepared:
+    """A sample computed ahead of its deadline: the plant after it and its messages."""
+
+    index: int
+    plant: Plant
+    joint: JointState
+    torque: Float64
+    state: PlantState
+    cycles: list[CycleReport]
+
+
 class PlantNode(Node):
     def __init__(self) -> None:
         super().__init__("plant")
@@ -71,6 +116,12 @@ class PlantNode(Node):
         self.declare_parameter("lockstep_min_subscribers", 1, ParameterDescriptor(
             description="lockstep: start once /cvt/state has this many subscribers (controller, recorder...)",
             read_only=True))
+        self.declare_parameter("thread_priority", 50, ParameterDescriptor(
+            description="realtime clock: SCHED_FIFO priority of the simulation thread, 1-99; 0 = ordinary "
+                        "scheduling", read_only=True))
+        self.declare_parameter("spin_before_deadline_s", 2e-4, ParameterDescriptor(
+            description="realtime clock: wake this early and spin to each sample's deadline [s], "
+                        "[0, 0.5 / publish_rate_hz]; costs that share of a core", read_only=True))
         self.declare_parameter("command_timeout_periods", 3, ParameterDescriptor(
             description="watchdog: release both switches after this many periods without a command, >= 1"))
         rate = float(self.get_parameter("publish_rate_hz").value)
@@ -79,6 +130,14 @@ class PlantNode(Node):
             raise ValueError(f"publish_rate_hz = {rate!r} is out of range: allowed (0, 10000] [Hz]")
         if mode not in ("realtime", "lockstep"):
             raise ValueError(f"clock_mode = {mode!r} is not allowed: 'realtime' or 'lockstep'")
+        priority = self.get_parameter("thread_priority").value
+        if not (isinstance(priority, int) and 0 <= priority <= 99):
+            raise ValueError(f"thread_priority = {priority!r} is out of range: allowed integers [0, 99]")
+        self.thread_priority = priority
+        spin = self.get_parameter("spin_before_deadline_s").value
+        if not (isinstance(spin, float) and 0.0 <= spin <= 0.5 / rate):
+            raise ValueError(f"spin_before_deadline_s = {spin!r} is out of range: allowed [0, {0.5 / rate:g}] [s]")
+        self.spin_s = spin
         self.sample_ns = round(1e9 / rate)
         self.clock_mode = mode
         self.rtf = float(self.get_parameter("real_time_factor").value)
@@ -94,6 +153,8 @@ class PlantNode(Node):
         self.overruns = 0
         self.late_commands = 0
         self.sample_index = 0
+        self.lateness = Lateness()
+        self.ready: Prepared | None = None  # realtime: the next sample, computed ahead of its deadline
         self.cond = threading.Condition(self.lock)
 
         self.pub_joint = self.create_publisher(JointState, "/cvt/joint_states", STREAM_QOS)
@@ -133,6 +194,7 @@ class PlantNode(Node):
                 self.command_queue.append(cmd)
             else:
                 self.plant.set_command(cmd)
+                self._command_to_prepared(cmd)
                 self.last_command_period = self.plant.period_index
                 if self.watchdog_active:
                     self.watchdog_active = False
@@ -152,6 +214,7 @@ class PlantNode(Node):
                 if p.name == "command_timeout_periods":
                     self.timeout_periods = int(p.value)
             if new != self.plant.params:
+                self.ready = None  # computed with the old parameters
                 self.plant.set_parameters(new)
                 self.plant.set_torques(load_torque=new.load_torque, input_torque=new.input_torque)
                 self.params = new
@@ -160,6 +223,7 @@ class PlantNode(Node):
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self.cond:
             self.plant.reset(PwmCommand(period=self.plant.params.pwm_period))
+            self.ready = None
             self.sample_index = 0
             self.command_queue.clear()
             self.last_command_period = 0
@@ -185,7 +249,30 @@ class PlantNode(Node):
         finally:
             self.running = False
 
+    def _raise_priority(self) -> None:
+        """SCHED_FIFO for this thread; a warning, not an error, where it is not permitted."""
+        if self.thread_priority == 0 or not hasattr(os, "sched_setscheduler"):
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.thread_priority))
+        except OSError as exc:
+            self.get_logger().warning(
+                f"thread_priority {self.thread_priority}: SCHED_FIFO refused ({exc.strerror}); running with "
+                "ordinary scheduling (grant CAP_SYS_NICE or an rtprio limit for tighter timing)")
+            return
+        # The GIL is shared with the executor thread: hand it over sooner than the 5 ms default.
+        sys.setswitchinterval(5e-5)
+        self.get_logger().info(f"simulation thread: SCHED_FIFO priority {self.thread_priority}")
+
     def run_realtime(self) -> None:
+        """Sample k is computed ahead, then published at its deadline start + k / rate.
+
+        Publishing at the deadline costs the same every sample, whatever the
+        model had to do (a switch, a period's close), so its timing error is
+        the wake-up's alone. Inputs that change the prepared sample discard it.
+        """
+        self._raise_priority()
+        sample_s = self.sample_ns / 1e9
         start = time.monotonic()
         self.reset_wall = False
         while self.running and rclpy.ok():
@@ -194,15 +281,57 @@ class PlantNode(Node):
                     start = time.monotonic()
                     self.reset_wall = False
                 k = self.sample_index
-            deadline = start + k * self.sample_ns / 1e9
+                if self.ready is None or self.ready.index != k:
+                    self.ready = self._prepare(k)
+            deadline = start + k * sample_s
             delay = deadline - time.monotonic()
+            if delay > self.spin_s:
+                time.sleep(delay - self.spin_s)
             if delay > 0:
-                time.sleep(delay)
-            elif -delay > self.sample_ns / 1e9:
+                # The last stretch spinning: a sleep's wake-up is late by a varying
+                # 20-100 us, a spin's by a clock read.
+                while time.monotonic() < deadline:
+                    pass
+            elif -delay > sample_s:
                 self.overruns += 1  # a whole sample late: published now, with its true stamp
             with self.lock:
-                self.step_to(self.sample_index * self.sample_ns / 1e9)
+                if self.reset_wall:
+                    continue
+                ready = self.ready
+                if ready is None or ready.index != self.sample_index:
+                    ready = self._prepare(self.sample_index)  # an input came while waiting
+                woke = time.monotonic() - (start + self.sample_index * sample_s)
+                self._commit(ready)
+                self.lateness.add(woke, time.monotonic() - (start + self.sample_index * sample_s))
+                self.ready = None
                 self.sample_index += 1
+
+    def _prepare(self, k: int) -> "Prepared":
+        """Sample k on a copy of the plant, its messages built (lock held)."""
+        trial = self.plant.clone()
+        res = trial.advance_to(max(k * self.sample_ns / 1e9, trial.time))
+        joint, torque, state = self.sample_messages(trial, trial.sample())
+        return Prepared(k, trial, joint, torque, state, [self.cycle_message(r) for r in res.periods])
+
+    def _command_to_prepared(self, cmd: PwmCommand) -> None:
+        """A command acts from the next boundary: a prepared sample before it stays valid."""
+        ready = self.ready
+        if ready is not None:
+            if ready.plant.period_index == self.plant.period_index:
+                ready.plant.set_command(cmd)
+            else:
+                self.ready = None
+
+    def _commit(self, ready: "Prepared") -> None:
+        """Publish a prepared sample (lock held): the sample first, bookkeeping after."""
+        self.plant = ready.plant
+        self.check_watchdog()
+        self._fill_counters(ready.state)
+        self.pub_joint.publish(ready.joint)
+        self.pub_torque.publish(ready.torque)
+        self.pub_state.publish(ready.state)
+        for m in ready.cycles:
+            self.pub_cycle.publish(m)
 
     def run_lockstep(self) -> None:
         sample_s = self.sample_ns / 1e9
@@ -262,7 +391,16 @@ class PlantNode(Node):
 
     # -- outputs ------------------------------------------------------------------
     def publish_sample(self, s: Samples) -> None:
-        p = self.plant
+        joint, torque, state = self.sample_messages(self.plant, s)
+        self._fill_counters(state)
+        self.pub_joint.publish(joint)
+        self.pub_torque.publish(torque)
+        self.pub_state.publish(state)
+        if self.pub_clock is not None:
+            self.pub_clock.publish(Clock(clock=state.header.stamp))
+
+    def sample_messages(self, p: Plant, s: Samples) -> tuple[JointState, Float64, PlantState]:
+        """The three sample messages of the one-row ``s`` taken from plant ``p``."""
         t = float(s.time[0])
         x = s.state[0]
         stamp = stamp_from_ns(self.epoch_ns + round(t * 1e9))
@@ -274,8 +412,6 @@ class PlantNode(Node):
         js.position = [float(x[0]), float(x[4]), float(x[1])]
         js.velocity = [float(x[2]), float(s.omega2[0]), float(x[3])]
         js.effort = [p.input_torque, y, y + damper]
-        self.pub_joint.publish(js)
-        self.pub_torque.publish(Float64(data=y))
         st = PlantState()
         st.header.stamp = stamp
         st.mode = int(s.mode[0])
@@ -292,15 +428,18 @@ class PlantNode(Node):
         st.flywheel_energy, st.output_energy, st.spring_energy = e.flywheel, e.output, e.spring
         st.input_work, st.load_work, st.dissipated = p.ledger.input_work, p.ledger.load_work, p.ledger.dissipated
         st.energy_residual = p.ledger.residual(e)
+        return js, Float64(data=y), st
+
+    def _fill_counters(self, st: PlantState) -> None:
         st.watchdog_active = self.watchdog_active
         st.watchdog_trips = self.watchdog_trips
         st.overruns = self.overruns
         st.late_commands = self.late_commands
-        self.pub_state.publish(st)
-        if self.pub_clock is not None:
-            self.pub_clock.publish(Clock(clock=stamp))
 
     def publish_cycle(self, r: PeriodReport) -> None:
+        self.pub_cycle.publish(self.cycle_message(r))
+
+    def cycle_message(self, r: PeriodReport) -> CycleReport:
         m = CycleReport()
         m.header.stamp = stamp_from_ns(self.epoch_ns + round((r.start + r.duration) * 1e9))
         m.period_index = r.period_index
@@ -317,9 +456,11 @@ class PlantNode(Node):
         m.spring_energy_change = r.stored_end.spring - r.stored_start.spring
         m.flywheel_energy_change = r.stored_end.flywheel - r.stored_start.flywheel
         m.mode_changes = r.mode_changes
-        self.pub_cycle.publish(m)
+        return m
 
     def stop(self) -> None:
+        if self.clock_mode == "realtime":
+            self.get_logger().info(f"timing: {self.lateness.summary()}; {self.overruns} overruns")
         self.running = False
         with self.cond:
             self.cond.notify_all()
