@@ -141,6 +141,32 @@ def _driven_periods(probe: Probe, ref: float, n: int, timeout: float = 40.0) -> 
     return probe.cycles[first:]
 
 
+def _from_rest(probe: Probe, ref: float, n: int, timeout: float = 30.0) -> list[Any]:
+    """Close the loop, reset the plant to rest (/cvt/reset), return n driven periods from there.
+
+    Until the controller's first command arrives (discovery: 0.1-3 s here) the
+    plant idles and its output rolls back under the load torque; the reset
+    starts the run from the paper's initial state with the loop already closed.
+    """
+    from std_srvs.srv import Trigger
+
+    _driven_periods(probe, ref, 3)
+    client = probe.node.create_client(Trigger, "/cvt/reset")
+    assert client.wait_for_service(timeout_sec=10.0)
+    fut = client.call_async(Trigger.Request())
+    assert probe.spin_until(fut.done, 10.0) and fut.result().success
+
+    def after_reset() -> list[Any]:
+        zero = [i for i, c in enumerate(probe.cycles) if c.period_index == 0]
+        return [c for c in probe.cycles[zero[-1]:] if c.torque_reference == ref] if zero else []
+
+    def enough() -> bool:
+        probe.publish_setpoint(ref)
+        return len(after_reset()) >= n
+    assert probe.spin_until(enough, timeout), [c.period_index for c in probe.cycles][-20:]
+    return after_reset()
+
+
 def _wait_subscribers(probe: Probe, timeout: float = 10.0) -> None:
     assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, timeout), \
         "the controller never subscribed to /cvt/torque_setpoint"
@@ -152,19 +178,51 @@ def test_spring_torque_follows_the_setpoint(nodes: Nodes, probe: Probe) -> None:
     _wait_subscribers(probe)
     probe.publish_setpoint(600.0, 0.3)
     nodes.start("plant", "-p", "publish_rate_hz:=200.0")
-    driven = _driven_periods(probe, 600.0, 40)
+    driven = _from_rest(probe, 600.0, 40)
     steady = driven[10:40]  # after the first pulses wound the spring up
     assert all(c.torque_reference == 600.0 for c in steady), [c.torque_reference for c in steady]
     mean = sum(c.integral_torque for c in steady) / sum(c.period for c in steady)
-    # The rule caps each pulse at +1 %, but the held output keeps oscillating about
-    # its equilibrium (the paper's Lemma 1: 2.17 rad/s, zeta 0.06) and swings the
-    # spring torque within a period; means seen in repeated runs: 585-625 N*m.
-    assert 0.95 * 600.0 <= mean <= 1.05 * 600.0, (mean, [(c.period_index, c.actuator, round(c.on_time * 1e6),
+    # The rule switches off at +1 % and the held spring then swings within the
+    # period (the paper's Fig. 5); the model alone, from the same rest state and
+    # with exact timing, gives 601.8 N*m over these periods. 2 % leaves room for a
+    # period whose command came late, never for a loop that does not track.
+    assert abs(mean - 600.0) <= 0.02 * 600.0, (mean, [(c.period_index, c.actuator, round(c.on_time * 1e6),
                                                        round(c.integral_torque / c.period)) for c in driven[:40]])
     assert all(np.isfinite([c.tracking_error for c in probe.cycles]))
-    # Stamps are exact simulated times on the 200 Hz grid.
-    stamps = np.array([s.header.stamp.sec * 1_000_000_000 + s.header.stamp.nanosec for s in probe.states])
+    # Stamps are exact simulated times on the 200 Hz grid (the last 2 s: after the reset).
+    stamps = np.array([s.header.stamp.sec * 1_000_000_000 + s.header.stamp.nanosec for s in probe.states[-400:]])
     assert np.all(np.diff(stamps) == 5_000_000), np.unique(np.diff(stamps))
+
+
+def _model_hold_error(periods: int, skip: int) -> float:
+    """Mean per-period L2 error of the paper's threshold rule holding 600 N*m, model only."""
+    from cvt_sim.model import Actuator, Parameters, Plant, PwmCommand, threshold_on_time
+
+    plant = Plant(Parameters())
+    errors = []
+    for _ in range(periods):
+        on = threshold_on_time(plant, 600.0, period=0.05)
+        errors.append(plant.run_periods([PwmCommand(Actuator.CLUTCH, on, 0.05, 600.0)]).periods[0].tracking_error)
+    return float(np.mean(errors[skip:]))
+
+
+def test_optimal_strategy_beats_the_threshold_rule(nodes: Nodes, probe: Probe) -> None:
+    # The paper's Optimization I solved online each period from the measured state.
+    nodes.start("controller", "-p", "strategy:=optimal")
+    _wait_subscribers(probe)
+    probe.publish_setpoint(600.0, 0.3)
+    nodes.start("plant", "-p", "publish_rate_hz:=200.0")
+    driven = _from_rest(probe, 600.0, 40)
+    steady = driven[10:40]
+    mean = sum(c.integral_torque for c in steady) / sum(c.period for c in steady)
+    # Each period's on-time minimises the predicted error from a measured state the
+    # model reproduces exactly: the mean sits on the reference (model alone: 599.99).
+    assert abs(mean - 600.0) <= 0.02 * 600.0, (mean, [(c.period_index, round(c.on_time * 1e6),
+                                                       round(c.mean_torque)) for c in driven[:40]])
+    error = float(np.mean([c.tracking_error for c in steady]))
+    # The model alone gives 0.50 (optimal) against 0.67 N*m*s^0.5 (threshold).
+    assert error < 0.9 * _model_hold_error(40, 10), error
+    assert all(c.actuator == 1 for c in steady)  # the clutch
 
 
 def test_watchdog_fires_when_the_controller_dies(nodes: Nodes, probe: Probe) -> None:

@@ -103,6 +103,11 @@ class ControllerNode(Node):
 
     def on_state(self, msg: PlantState) -> None:
         k = int(msg.period_index)
+        if k < self.sent_for:
+            # The plant went back (reset or restarted): it runs no command of ours now.
+            self.get_logger().info(f"plant period index went back from {self.sent_for} to {k}: resynchronising")
+            self.sent_for = -1
+            self.current = PwmCommand(period=self.params.pwm_period)
         if k <= self.sent_for or msg.time_in_period > 0.5 * self.current.period:
             return  # answer each period once, early in it
         period = self.params.pwm_period
