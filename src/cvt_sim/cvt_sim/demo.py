@@ -80,23 +80,33 @@ def summarize(data: Collected, duration: float) -> dict[str, Any]:
         fly = sum(c.flywheel_energy_change for c in reps)
         diss = sum(c.dissipated for c in reps)
         inp = sum(c.input_work for c in reps)
-        if load > 0:  # driving: useful work out per flywheel energy spent
-            eff = load / -fly if fly < 0 else float("nan")
-        else:  # braking: energy recovered into the flywheel per energy taken from the vehicle
-            eff = fly / -load if load < 0 else float("nan")
+        spring = sum(c.spring_energy_change for c in reps)
+        # Work of spring and damper on the output shaft (into the vehicle), from the
+        # energy balance: input work less what the flywheel, spring and damper kept.
+        w_out = inp - diss - spring - fly
+        eff: float | None = None
+        if ref > 0 and w_out > 1.0:  # driving: energy into the vehicle per energy drawn from the stores
+            eff = w_out / (w_out + diss)
+        elif ref < 0 and w_out < -1.0:  # braking: energy recovered into the stores per energy taken
+            eff = 1.0 - diss / -w_out
         phases.append({
             "phase": name, "setpoint": ref, "periods": len(reps), "seconds": t,
             "mean_torque_error": mean_err, "rms_torque_error": math.sqrt(err_sq / t),
-            "load_work_J": load, "flywheel_energy_change_J": fly, "dissipated_J": diss, "input_work_J": inp,
-            "efficiency": eff,
+            "load_work_J": load, "flywheel_energy_change_J": fly, "spring_energy_change_J": spring,
+            "dissipated_J": diss, "input_work_J": inp, "work_into_vehicle_J": w_out, "efficiency": eff,
         })
     timing: dict[str, Any] = {}
     if len(data.stamps) > 2:
         ds = [b - a for a, b in zip(data.stamps, data.stamps[1:], strict=False)]
         da = sorted(abs(b - a - sum(ds) / len(ds)) for a, b in zip(data.arrivals, data.arrivals[1:], strict=False))
         span = data.stamps[-1] - data.stamps[0]
+        step = min(ds)
+        wall = data.arrivals[-1] - data.arrivals[0]
         timing = {
             "samples": len(data.stamps), "rate_hz": (len(data.stamps) - 1) / span if span > 0 else float("nan"),
+            # Samples on the plant's grid that this monitor did not receive (it fell behind).
+            "samples_missed": max(round(span / step) + 1 - len(data.stamps), 0) if step > 0 else 0,
+            "sim_s_per_wall_s": span / wall if wall > 0 else float("nan"),
             "stamp_step_min_s": min(ds), "stamp_step_max_s": max(ds),
             "arrival_jitter_p50_s": da[len(da) // 2], "arrival_jitter_p99_s": da[int(0.99 * (len(da) - 1))],
         }
@@ -109,18 +119,22 @@ def summarize(data: Collected, duration: float) -> dict[str, Any]:
 
 def print_summary(s: dict[str, Any]) -> None:
     print(f"cvt_sim demo: {s['duration']:.1f} s, {s['cycles']} periods")
-    print(f"{'phase':>22} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'load J':>11} "
+    print(f"{'phase':>22} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'vehicle J':>11} "
           f"{'flywheel dJ':>12} {'damper J':>11} {'eff.':>7}")
     for p in s["phases"]:
         if not p["periods"]:
             print(f"{p['phase']:>22}   (no periods)")
             continue
         print(f"{p['phase']:>22} {p['setpoint']:9.1f} {p['periods']:7d} {p['mean_torque_error']:9.2f} "
-              f"{p['rms_torque_error']:9.2f} {p['load_work_J']:11.1f} {p['flywheel_energy_change_J']:12.1f} "
-              f"{p['dissipated_J']:11.1f} {p['efficiency']:7.2%}")
+              f"{p['rms_torque_error']:9.2f} {p['work_into_vehicle_J']:11.1f} {p['flywheel_energy_change_J']:12.1f} "
+              f"{p['dissipated_J']:11.1f} {'n/a' if p['efficiency'] is None else format(p['efficiency'], '.2%'):>7}")
+    print("  (N*m, J; vehicle J: work of spring and damper on the output shaft; eff.: driving, vehicle J per\n"
+          "   energy drawn from flywheel and spring; braking, energy recovered per energy taken. The paper's\n"
+          "   damper sits across the spring: each engagement at the flywheel's slip speed dissipates most of it.)")
     t = s["timing"]
     if t:
-        print(f"timing: {t.get('samples', 0)} samples at {t.get('rate_hz', float('nan')):.2f} Hz; arrival jitter "
+        print(f"timing: {t.get('samples', 0)} samples ({t.get('samples_missed', 0)} missed by this monitor), "
+              f"{t.get('sim_s_per_wall_s', float('nan')):.2f} simulated s per wall s; arrival jitter "
               f"p50 {t.get('arrival_jitter_p50_s', float('nan')) * 1e3:.3f} ms, p99 "
               f"{t.get('arrival_jitter_p99_s', float('nan')) * 1e3:.3f} ms; overruns {t.get('overruns')}, "
               f"late commands {t.get('late_commands')}, watchdog trips {t.get('watchdog_trips')}; "
@@ -158,7 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     fmt = lambda xs: "[" + ",".join(f"{x:.6f}" for x in xs) + "]"
     cmds = {
         "plant": [*node_command("plant"), "--ros-args", "-p", f"clock_mode:={args.clock}",
-                  "-p", f"publish_rate_hz:={args.rate}", "-p", f"load_torque:={DEMO_LOAD}"],
+                  "-p", f"publish_rate_hz:={args.rate}", "-p", f"load_torque:={DEMO_LOAD}",
+                  # lockstep: start once controller, setpoint and this monitor all read the state
+                  "-p", "lockstep_min_subscribers:=3"],
         "controller": [*node_command("controller"), "--ros-args", "-p", f"strategy:={args.strategy}", *sim],
         "setpoint": [*node_command("setpoint"), "--ros-args", "-p", "profile:=steps",
                      "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}", "-p", "value:=600.0",
