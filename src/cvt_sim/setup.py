@@ -29,6 +29,8 @@ setup(
             "plant = cvt_sim.nodes.plant:main",
             "controller = cvt_sim.nodes.controller:main",
             "setpoint = cvt_sim.nodes.setpoint:main",
+            "recorder = cvt_sim.nodes.recorder:main",
+            "replay = cvt_sim.nodes.replay:main",
         ],
     },
 )

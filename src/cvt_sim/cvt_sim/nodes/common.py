@@ -20,6 +20,9 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability
                         durability=DurabilityPolicy.VOLATILE)
 # Commands and setpoints: reliable, only the latest few matter.
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# State that a late joiner needs (the run's parameters): the last one, kept for it.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def declare_model_parameters(node: Node) -> Parameters:

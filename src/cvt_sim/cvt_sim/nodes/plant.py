@@ -36,12 +36,13 @@ from typing import Any
 
 import numpy as np
 import rclpy
+import yaml
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
 from cvt_sim_interfaces.msg import CycleReport, PlantState
@@ -51,6 +52,7 @@ from ..model import Actuator, Plant, PwmCommand
 from ..model.plant import PeriodReport, Samples
 from .common import (
     COMMAND_QOS,
+    LATCHED_QOS,
     STREAM_QOS,
     RateLimitedLog,
     accepted,
@@ -116,6 +118,9 @@ class PlantNode(Node):
         self.declare_parameter("lockstep_min_subscribers", 1, ParameterDescriptor(
             description="lockstep: start once /cvt/state has this many subscribers (controller, recorder...)",
             read_only=True))
+        self.declare_parameter("realtime_min_subscribers", 0, ParameterDescriptor(
+            description="realtime: start once /cvt/state has this many subscribers (a recorder that must "
+                        "see the first sample); 0 = at once", read_only=True))
         self.declare_parameter("thread_priority", 50, ParameterDescriptor(
             description="realtime clock: SCHED_FIFO priority of the simulation thread, 1-99; 0 = ordinary "
                         "scheduling", read_only=True))
@@ -154,6 +159,8 @@ class PlantNode(Node):
         self.late_commands = 0
         self.sample_index = 0
         self.lateness = Lateness()
+        self.published_samples = 0  # each on joint_states, spring_torque and state
+        self.published_cycles = 0
         self.ready: Prepared | None = None  # realtime: the next sample, computed ahead of its deadline
         self.cond = threading.Condition(self.lock)
 
@@ -162,6 +169,8 @@ class PlantNode(Node):
         self.pub_state = self.create_publisher(PlantState, "/cvt/state", STREAM_QOS)
         self.pub_cycle = self.create_publisher(CycleReport, "/cvt/cycle", STREAM_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", STREAM_QOS) if mode == "lockstep" else None
+        # The run's parameters, latched: recorders keep them, replay --resimulate uses them.
+        self.pub_params = self.create_publisher(String, "/cvt/parameters", LATCHED_QOS)
         self.create_subscription(PwmCommandMsg, "/cvt/pwm_cmd", self.on_command, COMMAND_QOS)
         self.create_service(Trigger, "/cvt/reset", self.on_reset)
         self.add_on_set_parameters_callback(self.on_set_parameters)
@@ -169,6 +178,7 @@ class PlantNode(Node):
         self.running = True
         # Stamps = epoch (integer ns) + exact simulated time (integer ns): no float rounding.
         self.epoch_ns = self.get_clock().now().nanoseconds if mode == "realtime" else 0
+        self.publish_parameters()
         self.thread = threading.Thread(target=self.run_guarded, name="cvt-plant", daemon=True)
         self.get_logger().info(
             f"plant: {mode} clock, {rate:g} Hz samples, period {self.params.pwm_period:g} s, "
@@ -218,6 +228,7 @@ class PlantNode(Node):
                 self.plant.set_parameters(new)
                 self.plant.set_torques(load_torque=new.load_torque, input_torque=new.input_torque)
                 self.params = new
+            self.publish_parameters()
         return accepted()
 
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -232,6 +243,7 @@ class PlantNode(Node):
             if self.clock_mode == "realtime":
                 self.epoch_ns = self.get_clock().now().nanoseconds
                 self.reset_wall = True
+            self.publish_parameters()
             self.cond.notify_all()
         response.success = True
         response.message = "plant reset to its initial state"
@@ -271,6 +283,14 @@ class PlantNode(Node):
         model had to do (a switch, a period's close), so its timing error is
         the wake-up's alone. Inputs that change the prepared sample discard it.
         """
+        need = int(self.get_parameter("realtime_min_subscribers").value)
+        if need > 0:
+            while self.running and self.pub_state.get_subscription_count() < need:
+                time.sleep(0.02)
+            time.sleep(0.2)  # the same readers' other topics match within moments of the first
+            with self.lock:
+                self.epoch_ns = self.get_clock().now().nanoseconds  # simulated time 0 is now
+                self.publish_parameters()
         self._raise_priority()
         sample_s = self.sample_ns / 1e9
         start = time.monotonic()
@@ -330,8 +350,10 @@ class PlantNode(Node):
         self.pub_joint.publish(ready.joint)
         self.pub_torque.publish(ready.torque)
         self.pub_state.publish(ready.state)
+        self.published_samples += 1
         for m in ready.cycles:
             self.pub_cycle.publish(m)
+        self.published_cycles += len(ready.cycles)
 
     def run_lockstep(self) -> None:
         sample_s = self.sample_ns / 1e9
@@ -390,12 +412,19 @@ class PlantNode(Node):
                 f"watchdog: no command for {self.timeout_periods} periods; clutch and brake released")
 
     # -- outputs ------------------------------------------------------------------
+    def publish_parameters(self) -> None:
+        """YAML of the model parameters and what maps samples to simulated time."""
+        doc = {"model": self.plant.params.as_dict(), "clock_mode": self.clock_mode, "sample_ns": self.sample_ns,
+               "epoch_ns": self.epoch_ns, "command_timeout_periods": self.timeout_periods}
+        self.pub_params.publish(String(data=yaml.safe_dump(doc, sort_keys=False)))
+
     def publish_sample(self, s: Samples) -> None:
         joint, torque, state = self.sample_messages(self.plant, s)
         self._fill_counters(state)
         self.pub_joint.publish(joint)
         self.pub_torque.publish(torque)
         self.pub_state.publish(state)
+        self.published_samples += 1
         if self.pub_clock is not None:
             self.pub_clock.publish(Clock(clock=state.header.stamp))
 
@@ -438,6 +467,7 @@ class PlantNode(Node):
 
     def publish_cycle(self, r: PeriodReport) -> None:
         self.pub_cycle.publish(self.cycle_message(r))
+        self.published_cycles += 1
 
     def cycle_message(self, r: PeriodReport) -> CycleReport:
         m = CycleReport()
@@ -459,12 +489,14 @@ class PlantNode(Node):
         return m
 
     def stop(self) -> None:
-        if self.clock_mode == "realtime":
-            self.get_logger().info(f"timing: {self.lateness.summary()}; {self.overruns} overruns")
         self.running = False
         with self.cond:
             self.cond.notify_all()
         self.thread.join(timeout=2.0)
+        self.get_logger().info(f"published {self.published_samples} samples and {self.published_cycles} "
+                               "period reports")
+        if self.clock_mode == "realtime":
+            self.get_logger().info(f"timing: {self.lateness.summary()}; {self.overruns} overruns")
 
 
 def main(args: list[str] | None = None) -> None:

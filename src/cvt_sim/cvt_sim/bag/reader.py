@@ -1,0 +1,119 @@
+"""Reading bags back: raw records (mcap library) and decoded messages (rosbags).
+
+Neither needs ROS: messages decode from the definitions embedded in the
+file. :func:`recover` turns the file a hard-killed recorder left (no
+summary, maybe a torn last record) into a complete bag.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+
+from .writer import BagStats, BagWriter, TopicInfo, write_metadata
+
+
+@dataclass
+class RawMessage:
+    topic: str
+    type: str          # pkg/msg/Type
+    data: bytes        # CDR, as on the wire
+    log_time: int      # ns
+    publish_time: int  # ns
+    sequence: int
+    offered_qos: list[dict[str, Any]]
+
+
+def mcap_file(bag: str | Path) -> Path:
+    """The MCAP file of a bag directory (or the file itself)."""
+    p = Path(bag)
+    if p.is_dir():
+        files = sorted(p.glob("*.mcap"))
+        if not files:
+            raise FileNotFoundError(f"{p}: no .mcap file in this bag directory")
+        return files[0]
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no such bag")
+    return p
+
+
+def _qos(channel: Channel) -> list[dict[str, Any]]:
+    text = channel.metadata.get("offered_qos_profiles", "")
+    loaded = yaml.safe_load(text) if text else []
+    return loaded if isinstance(loaded, list) else []
+
+
+def raw_messages(bag: str | Path, topics: set[str] | None = None) -> Iterator[RawMessage]:
+    """Every message in log-time order, undecoded."""
+    with mcap_file(bag).open("rb") as f:
+        reader = make_reader(f)
+        for schema, channel, msg in reader.iter_messages(topics=list(topics) if topics else None,
+                                                         log_time_order=True):
+            yield RawMessage(channel.topic, schema.name if schema else "", msg.data, msg.log_time,
+                             msg.publish_time, msg.sequence, _qos(channel))
+
+
+def decoded_messages(bag: str | Path, topics: set[str] | None = None) -> Iterator[tuple[str, int, Any]]:
+    """(topic, log_time [ns], message) with rosbags, types from the embedded definitions."""
+    from rosbags.highlevel import AnyReader
+
+    p = Path(bag)
+    with AnyReader([p if p.is_dir() else p.parent]) as reader:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        for conn, t, raw in reader.messages(connections=conns):
+            yield conn.topic, t, reader.deserialize(raw, conn.msgtype)
+
+
+def recover(bag: str | Path, out: str | Path | None = None) -> BagStats:
+    """Copy the readable part of a bag's MCAP file into a complete bag.
+
+    A recorder killed hard (SIGKILL, power loss) leaves an MCAP file without
+    its summary and footer, the last chunk in progress never written. Every
+    record up to the last complete one is read sequentially and written
+    anew, with a summary and ``metadata.yaml``, to ``out`` (default: the bag
+    directory with ``_recovered`` appended). What was only in the killed
+    process's memory (at most ``flush_interval``, 0.5 s by default) is gone.
+    """
+    src = mcap_file(bag)
+    dest = Path(out) if out is not None else src.parent.with_name(src.parent.name + "_recovered")
+    writer = BagWriter(dest)
+    writer.start()
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    with src.open("rb") as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False, emit_chunks=False).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    ch = channels[rec.channel_id]
+                    sc = schemas[ch.schema_id]
+                    if ch.topic not in writer.stats.topics:
+                        writer.add_topic(ch.topic, sc.name, _qos(ch), definition=sc.data.decode())
+                    writer.write(ch.topic, rec.data, rec.log_time, rec.publish_time, rec.sequence)
+        except (McapError, EOFError, ValueError, KeyError):
+            pass  # the torn tail: everything before it is kept
+    return writer.finish({"recovered_from": str(src)})
+
+
+def bag_counts(bag: str | Path) -> dict[str, int]:
+    """Per-topic message counts from the MCAP summary."""
+    with mcap_file(bag).open("rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is None or summary.statistics is None:
+        raise ValueError(f"{bag}: no summary (a recorder killed hard?): run `cvt-sim recover {bag}`")
+    return {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+
+
+__all__ = ["RawMessage", "TopicInfo", "bag_counts", "decoded_messages", "mcap_file", "raw_messages", "recover",
+           "write_metadata"]
