@@ -7,124 +7,18 @@ must exit 0 on SIGINT; none may be left behind.
 
 from __future__ import annotations
 
-import os
-import signal
 import subprocess
-import time
-from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
+pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
-from rcl_interfaces.srv import SetParameters  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from std_msgs.msg import Float64  # noqa: E402
-
-from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS  # noqa: E402
-from cvt_sim_interfaces.msg import CycleReport, PlantState  # noqa: E402
-
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-
-
-def exe(name: str) -> str:
-    from ament_index_python.packages import get_package_prefix
-
-    return str(Path(get_package_prefix("cvt_sim")) / "lib" / "cvt_sim" / name)
-
-
-class Nodes:
-    """Starts executables; on close sends SIGINT to each group and checks exit codes."""
-
-    def __init__(self, tmp: Path) -> None:
-        self.tmp = tmp
-        self.procs: dict[str, subprocess.Popen[bytes]] = {}
-
-    def start(self, name: str, *ros_args: str) -> subprocess.Popen[bytes]:
-        log = (self.tmp / f"{name}.log").open("wb")
-        p = subprocess.Popen([exe(name), "--ros-args", *ros_args], stdout=log, stderr=subprocess.STDOUT,
-                             start_new_session=True)
-        self.procs[name] = p
-        return p
-
-    def kill(self, name: str) -> None:
-        p = self.procs.pop(name)
-        os.killpg(p.pid, signal.SIGKILL)
-        p.wait(timeout=5)
-
-    def close(self) -> dict[str, int]:
-        codes = {}
-        for p in self.procs.values():
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGINT)
-        for name, p in self.procs.items():
-            try:
-                codes[name] = p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                codes[name] = p.wait()
-        self.procs.clear()
-        return codes
-
-    def log(self, name: str) -> str:
-        return (self.tmp / f"{name}.log").read_text(errors="replace")
-
-
-@pytest.fixture(scope="module")
-def ros() -> Iterator[None]:
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
-
-
-@pytest.fixture
-def nodes(tmp_path: Path, ros: None) -> Iterator[Nodes]:
-    n = Nodes(tmp_path)
-    yield n
-    codes = n.close()
-    assert all(c == 0 for c in codes.values()), (codes, {k: n.log(k)[-2000:] for k in codes})
-
-
-class Probe:
-    """A test node: publishes setpoints, collects states and period reports."""
-
-    def __init__(self, name: str) -> None:
-        self.node = Node(name)
-        self.states: list[Any] = []
-        self.cycles: list[Any] = []
-        self.node.create_subscription(PlantState, "/cvt/state", self.states.append, STREAM_QOS)
-        self.node.create_subscription(CycleReport, "/cvt/cycle", self.cycles.append, STREAM_QOS)
-        self.setpoint_pub = self.node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
-
-    def spin_until(self, cond: Callable[[], bool], timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            rclpy.spin_once(self.node, timeout_sec=0.02)
-            if cond():
-                return True
-        return False
-
-    def publish_setpoint(self, value: float, seconds: float = 0.0) -> None:
-        end = time.monotonic() + seconds
-        while True:
-            self.setpoint_pub.publish(Float64(data=value))
-            rclpy.spin_once(self.node, timeout_sec=0.02)
-            if time.monotonic() >= end:
-                return
-
-    def close(self) -> None:
-        self.node.destroy_node()
-
-
-@pytest.fixture
-def probe(ros: None, request: pytest.FixtureRequest) -> Iterator[Probe]:
-    p = Probe("probe_" + request.node.name.replace("[", "_").replace("]", "").replace("-", "_")[:40])
-    yield p
-    p.close()
+from nodes_harness import Nodes, Probe, exe
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
 
 
 def _driven_periods(probe: Probe, ref: float, n: int, timeout: float = 40.0) -> list[Any]:

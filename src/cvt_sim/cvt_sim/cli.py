@@ -2,6 +2,8 @@
 
     cvt-sim paper [--out DIR] [--json]
     cvt-sim simulate SCENARIO.yaml [--out FILE.csv] [--json]
+    cvt-sim analyze BAG [--out DIR] [--json]
+    cvt-sim recover BAG [--out DIR]
 """
 
 from __future__ import annotations
@@ -136,6 +138,26 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from .bag.analyze import analyze, print_report
+
+    report = analyze(args.bag, args.out)
+    if args.json:
+        print(json.dumps(report, default=float))
+    else:
+        print_report(report)
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from .bag import recover
+
+    stats = recover(args.bag, args.out)
+    print(f"recovered {stats.message_count} messages: " +
+          ", ".join(f"{t.name} {t.count}" for t in stats.topics.values()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cvt-sim", description="Exact switch-mode CVT model (no ROS).")
     parser.add_argument("--params", metavar="YAML", help="parameter file (default: the paper's values)")
@@ -155,6 +177,21 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--out", metavar="FILE.csv", help="samples CSV (default: CSV to stdout)")
     ps.add_argument("--json", action="store_true", help="print a JSON summary (mode changes, energy)")
     ps.set_defaults(func=cmd_simulate)
+    pa = sub.add_parser("analyze", help="report on a recorded bag: tracking, energy, timing; plots and CSV",
+                        description="Read a bag (rosbag2 directory or .mcap) without ROS and report, per phase "
+                                    "(consecutive periods with one torque reference) and overall, the exact "
+                                    "per-period tracking error, mean and RMS torque error, energy flows and "
+                                    "efficiency, the energy balance residual, timing and message counts.")
+    pa.add_argument("bag", metavar="BAG")
+    pa.add_argument("--out", metavar="DIR", help="write torque/speeds/energies/period_error PNGs and samples.csv")
+    pa.add_argument("--json", action="store_true", help="print one JSON object")
+    pa.set_defaults(func=cmd_analyze)
+    pr = sub.add_parser("recover", help="complete a bag whose recorder was killed hard",
+                        description="Copy every message up to the last complete chunk of the bag's MCAP file "
+                                    "into a new, complete bag (summary, metadata.yaml).")
+    pr.add_argument("bag", metavar="BAG")
+    pr.add_argument("--out", metavar="DIR", help="the new bag directory (default: BAG_recovered)")
+    pr.set_defaults(func=cmd_recover)
     return parser
 
 
@@ -163,7 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except ValueError as exc:
+    except (ValueError, FileNotFoundError) as exc:
         print(f"cvt-sim: error: {exc}", file=sys.stderr)
         return 2
 

@@ -66,6 +66,8 @@ def stop(procs: list[subprocess.Popen[bytes]], timeout: float = 5.0) -> list[int
 
 
 def summarize(data: Collected, duration: float) -> dict[str, Any]:
+    from .bag.analyze import phase_figures
+
     phases = []
     for name, _a, _b, ref in PHASES:
         # A period belongs to the phase whose setpoint its command aimed at.
@@ -73,28 +75,7 @@ def summarize(data: Collected, duration: float) -> dict[str, Any]:
         if not reps:
             phases.append({"phase": name, "periods": 0})
             continue
-        t = sum(c.period for c in reps)
-        err_sq = sum(c.tracking_error ** 2 for c in reps)
-        mean_err = sum(c.integral_torque - c.torque_reference * c.period for c in reps) / t
-        load = sum(c.load_work for c in reps)
-        fly = sum(c.flywheel_energy_change for c in reps)
-        diss = sum(c.dissipated for c in reps)
-        inp = sum(c.input_work for c in reps)
-        spring = sum(c.spring_energy_change for c in reps)
-        # Work of spring and damper on the output shaft (into the vehicle), from the
-        # energy balance: input work less what the flywheel, spring and damper kept.
-        w_out = inp - diss - spring - fly
-        eff: float | None = None
-        if ref > 0 and w_out > 1.0:  # driving: energy into the vehicle per energy drawn from the stores
-            eff = w_out / (w_out + diss)
-        elif ref < 0 and w_out < -1.0:  # braking: energy recovered into the stores per energy taken
-            eff = 1.0 - diss / -w_out
-        phases.append({
-            "phase": name, "setpoint": ref, "periods": len(reps), "seconds": t,
-            "mean_torque_error": mean_err, "rms_torque_error": math.sqrt(err_sq / t),
-            "load_work_J": load, "flywheel_energy_change_J": fly, "spring_energy_change_J": spring,
-            "dissipated_J": diss, "input_work_J": inp, "work_into_vehicle_J": w_out, "efficiency": eff,
-        })
+        phases.append({"phase": name, "setpoint": ref, **phase_figures(reps)})
     timing: dict[str, Any] = {}
     if len(data.stamps) > 2:
         ds = [b - a for a, b in zip(data.stamps, data.stamps[1:], strict=False)]

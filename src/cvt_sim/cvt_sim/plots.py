@@ -21,7 +21,7 @@ def figure5(samples: Samples, load_torque: float, path: Path) -> Path:
            title="Fig. 5: output over 10 periods, switch off at y - Tout > 1 % Tout")
     ax.legend(loc="lower right")
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def figure6(runs: list[tuple[float, Samples]], load_torque: float, path: Path) -> Path:
@@ -33,7 +33,7 @@ def figure6(runs: list[tuple[float, Samples]], load_torque: float, path: Path) -
            title="Fig. 6: first period for on-times of 0.2-0.7 % of the period")
     ax.legend(ncol=2, fontsize=8)
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def figure7(rows: list[Table3Row], path: Path) -> Path:
@@ -46,10 +46,10 @@ def figure7(rows: list[Table3Row], path: Path) -> Path:
            title="Fig. 7: error norm against on-time per damping ratio (★ continuous optimum)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
-def _save(fig: "plt.Figure", path: Path) -> Path:
+def save_figure(fig: "plt.Figure", path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

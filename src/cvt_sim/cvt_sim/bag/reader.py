@@ -106,6 +106,15 @@ def recover(bag: str | Path, out: str | Path | None = None) -> BagStats:
     return writer.finish({"recovered_from": str(src)})
 
 
+def bag_topics(bag: str | Path) -> dict[str, tuple[str, list[dict[str, Any]]]]:
+    """topic -> (type, offered QoS profiles), from the MCAP summary."""
+    with mcap_file(bag).open("rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is None:
+        raise ValueError(f"{bag}: no summary (a recorder killed hard?): run `cvt-sim recover {bag}`")
+    return {ch.topic: (summary.schemas[ch.schema_id].name, _qos(ch)) for ch in summary.channels.values()}
+
+
 def bag_counts(bag: str | Path) -> dict[str, int]:
     """Per-topic message counts from the MCAP summary."""
     with mcap_file(bag).open("rb") as f:
@@ -115,5 +124,5 @@ def bag_counts(bag: str | Path) -> dict[str, int]:
     return {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
 
 
-__all__ = ["RawMessage", "TopicInfo", "bag_counts", "decoded_messages", "mcap_file", "raw_messages", "recover",
-           "write_metadata"]
+__all__ = ["RawMessage", "TopicInfo", "bag_counts", "bag_topics", "decoded_messages", "mcap_file", "raw_messages",
+           "recover", "write_metadata"]

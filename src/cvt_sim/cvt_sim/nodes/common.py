@@ -125,8 +125,9 @@ def run_node(make: "Callable[[], Node]", name: str, args: list[str] | None = Non
         node = make()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not stop_requested.is_set():
-            executor.spin_once(timeout_sec=0.1)  # returns often enough to see the flag
+        finished = getattr(node, "finished", None)  # a node that ends on its own (replay) sets this Event
+        while rclpy.ok() and not stop_requested.is_set() and not (finished is not None and finished.is_set()):
+            executor.spin_once(timeout_sec=0.1)  # returns often enough to see the flags
     except KeyboardInterrupt:
         pass
     except ValueError as exc:

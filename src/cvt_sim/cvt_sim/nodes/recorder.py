@@ -96,7 +96,7 @@ class RecorderNode(Node):
         self.bag.start()
         self.subs: dict[str, Any] = {}
         self.types: dict[str, str] = {}
-        self.finished = False
+        self.closed = False
         self.get_logger().info(f"recording {', '.join(self.patterns)} to {self.bag.directory}")
         for topic, (type_name, latched) in KNOWN_TOPICS.items():
             if self._wanted(topic):
@@ -135,7 +135,7 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {topic} [{type_name}]")
 
     def on_message(self, topic: str, data: bytes, info: Any) -> None:
-        if self.finished:
+        if self.closed:
             return
         if topic not in self.bag.stats.topics:
             # Registered at its first message: its publishers (and their QoS) are known by then.
@@ -152,9 +152,9 @@ class RecorderNode(Node):
 
     def stop(self) -> None:
         """Finish the bag: summary, metadata; print the counts."""
-        if self.finished:
+        if self.closed:
             return
-        self.finished = True
+        self.closed = True
         stats = self.bag.finish()
         lines = [f"  {t.name}: {t.count}" for t in stats.topics.values()]
         print(f"recorder: {stats.message_count} messages in {self.bag.directory}\n" + "\n".join(lines), flush=True)

@@ -1,0 +1,225 @@
+"""Offline analysis of a recorded run (no ROS): per phase and overall.
+
+A phase is a stretch of consecutive PWM periods whose commands aimed at the
+same torque reference (the period reports say which). Tracking error comes
+from the reports' exact integrals; energies from the reports and from the
+plant's running ledger in its state samples; timing from the state samples'
+stamps (simulated time) and log times (when the recorder got them).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from .reader import bag_counts, decoded_messages
+
+STATE_FIELDS = ("mode", "flywheel_angle", "spring_input_angle", "output_angle", "flywheel_speed",
+                "spring_input_speed", "output_speed", "spring_torque", "damper_torque", "flywheel_energy",
+                "output_energy", "spring_energy", "input_work", "load_work", "dissipated", "energy_residual",
+                "overruns", "late_commands", "watchdog_trips")
+
+
+def stamp_ns(msg: Any) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+@dataclass
+class Run:
+    """A recorded run in arrays; times [s] are simulated time since the plant's start."""
+
+    cycles: list[Any] = field(default_factory=list)
+    state_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    state_log: np.ndarray = field(default_factory=lambda: np.zeros(0))   # recorder receive time [s]
+    state: dict[str, np.ndarray] = field(default_factory=dict)
+    setpoint_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    setpoint: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    commands: list[Any] = field(default_factory=list)
+    parameters: dict[str, Any] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+def load_run(bag: str | Path) -> Run:
+    run = Run(counts=bag_counts(bag))
+    stamps: list[int] = []
+    logs: list[int] = []
+    rows: dict[str, list[float]] = {k: [] for k in STATE_FIELDS}
+    sp_log: list[int] = []
+    sp: list[float] = []
+    for topic, t, msg in decoded_messages(bag, {"/cvt/state", "/cvt/cycle", "/cvt/torque_setpoint",
+                                                "/cvt/pwm_cmd", "/cvt/parameters"}):
+        if topic == "/cvt/state":
+            stamps.append(stamp_ns(msg))
+            logs.append(t)
+            for k in STATE_FIELDS:
+                rows[k].append(getattr(msg, k))
+        elif topic == "/cvt/cycle":
+            run.cycles.append(msg)
+        elif topic == "/cvt/torque_setpoint":
+            sp_log.append(t)
+            sp.append(msg.data)
+        elif topic == "/cvt/pwm_cmd":
+            run.commands.append((t, msg))
+        elif topic == "/cvt/parameters":
+            doc = yaml.safe_load(msg.data)
+            if isinstance(doc, dict):
+                run.parameters = doc
+    epoch = int(run.parameters.get("epoch_ns", stamps[0] if stamps else 0))
+    st = np.array(stamps, dtype=np.int64)
+    run.state_t = (st - epoch) / 1e9
+    run.state_log = np.array(logs, dtype=np.int64) / 1e9
+    run.state = {k: np.array(v, dtype=float) for k, v in rows.items()}
+    # Setpoints carry no stamp: their receive times mapped onto simulated time via the states'.
+    if sp and run.state_log.size > 1:
+        run.setpoint_t = np.interp(np.array(sp_log) / 1e9, run.state_log, run.state_t)
+    else:
+        run.setpoint_t = np.array(sp_log, dtype=float) / 1e9
+    run.setpoint = np.array(sp, dtype=float)
+    return run
+
+
+def phase_figures(reports: Sequence[Any]) -> dict[str, Any]:
+    """Tracking error and energy flows over a set of period reports (CycleReport fields)."""
+    t = sum(c.period for c in reports)
+    err_sq = sum(c.tracking_error ** 2 for c in reports)
+    inp = sum(c.input_work for c in reports)
+    load = sum(c.load_work for c in reports)
+    diss = sum(c.dissipated for c in reports)
+    fly = sum(c.flywheel_energy_change for c in reports)
+    spring = sum(c.spring_energy_change for c in reports)
+    # Work of spring and damper on the output shaft (into the vehicle), by the
+    # energy balance: input work less what flywheel, spring and damper kept.
+    w_out = inp - diss - spring - fly
+    eff: float | None = None  # n/a below 1 J moved
+    if w_out > 1.0:     # driving: energy into the vehicle per energy drawn from the stores
+        eff = w_out / (w_out + diss)
+    elif w_out < -1.0:  # braking: energy recovered into the stores per energy taken from the vehicle
+        eff = 1.0 - diss / -w_out
+    errors = [c.tracking_error for c in reports]
+    return {
+        "periods": len(reports), "seconds": t,
+        "mean_torque_error": (sum(c.integral_torque - c.torque_reference * c.period for c in reports) / t
+                              if t > 0 else math.nan),
+        "rms_torque_error": math.sqrt(err_sq / t) if t > 0 else math.nan,
+        "period_error_mean": float(np.mean(errors)) if errors else math.nan,
+        "period_error_max": float(np.max(errors)) if errors else math.nan,
+        "input_work_J": inp, "load_work_J": load, "dissipated_J": diss, "flywheel_energy_change_J": fly,
+        "spring_energy_change_J": spring, "work_into_vehicle_J": w_out, "efficiency": eff,
+    }
+
+
+def phases(cycles: Sequence[Any]) -> list[list[Any]]:
+    """Consecutive periods with the same torque reference."""
+    out: list[list[Any]] = []
+    for c in cycles:
+        if out and out[-1][-1].torque_reference == c.torque_reference:
+            out[-1].append(c)
+        else:
+            out.append([c])
+    return out
+
+
+def timing_figures(run: Run) -> dict[str, Any]:
+    t, log, s = run.state_t, run.state_log, run.state
+    if t.size < 3:
+        return {"samples": int(t.size)}
+    steps = np.diff(t)
+    step = float(np.median(steps))
+    dlog = np.abs(np.diff(log) - step)
+    span = float(t[-1] - t[0])
+    wall = float(log[-1] - log[0])
+    return {
+        "samples": int(t.size),
+        "rate_hz": (t.size - 1) / span if span > 0 else math.nan,
+        "samples_missing": int(max(round(span / step) + 1 - t.size, 0)) if step > 0 else 0,
+        "stamp_step_min_s": float(steps.min()), "stamp_step_max_s": float(steps.max()),
+        "receive_jitter_p50_s": float(np.percentile(dlog, 50)), "receive_jitter_p99_s": float(np.percentile(dlog, 99)),
+        "sim_s_per_wall_s": span / wall if wall > 0 else math.nan,
+        "overruns": int(s["overruns"][-1] - s["overruns"][0]),
+        "late_commands": int(s["late_commands"][-1] - s["late_commands"][0]),
+        "watchdog_trips": int(s["watchdog_trips"][-1] - s["watchdog_trips"][0]),
+    }
+
+
+def energy_balance(run: Run) -> dict[str, float]:
+    """Stored energy change against net work between the first and last state sample."""
+    s = run.state
+    if run.state_t.size < 2:
+        return {}
+    stored = s["flywheel_energy"] + s["output_energy"] + s["spring_energy"]
+    net = s["input_work"] - s["load_work"] - s["dissipated"]
+    d_stored = float(stored[-1] - stored[0])
+    d_net = float(net[-1] - net[0])
+    scale = max(abs(d_stored), abs(d_net), float(np.abs(stored).max()), 1e-300)
+    return {"stored_change_J": d_stored, "net_work_J": d_net, "residual_J": d_stored - d_net,
+            "relative_residual": (d_stored - d_net) / scale, "plant_residual_J": float(s["energy_residual"][-1])}
+
+
+def analyze(bag: str | Path, out: str | Path | None = None) -> dict[str, Any]:
+    """The report as a dict; with ``out``, also PNG plots and a CSV of the samples there."""
+    run = load_run(bag)
+    result: dict[str, Any] = {
+        "bag": str(bag),
+        "phases": [{"setpoint": p[0].torque_reference, "start": p[0].period_start, **phase_figures(p)}
+                   for p in phases(run.cycles)],
+        "overall": phase_figures(run.cycles) if run.cycles else {},
+        "energy_balance": energy_balance(run),
+        "timing": timing_figures(run),
+        "message_counts": run.counts,
+        "parameters": run.parameters,
+    }
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        result["csv"] = str(write_csv(run, out / "samples.csv"))
+        from .plots import plot_run
+
+        result["plots"] = [str(p) for p in plot_run(run, out)]
+    return result
+
+
+def write_csv(run: Run, path: Path) -> Path:
+    s = run.state
+    cols = ("mode", "flywheel_angle", "spring_input_angle", "output_angle", "flywheel_speed", "spring_input_speed",
+            "output_speed", "spring_torque", "damper_torque")
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["t", *cols])
+        for i in range(run.state_t.size):
+            w.writerow([repr(float(run.state_t[i])), *(int(s[c][i]) if c == "mode" else repr(float(s[c][i]))
+                                                      for c in cols)])
+    return path
+
+
+def print_report(r: dict[str, Any]) -> None:
+    print(f"bag {r['bag']}")
+    print(f"{'from [s]':>9} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'L2/period':>10} "
+          f"{'vehicle J':>11} {'damper J':>11} {'eff.':>7}")
+    for p in [*r["phases"], {"start": math.nan, "setpoint": math.nan, **r["overall"]}]:
+        if not p.get("periods"):
+            continue
+        eff = "n/a" if p["efficiency"] is None else f"{p['efficiency']:.2%}"
+        print(f"{p['start']:9.2f} {p['setpoint']:9.1f} {p['periods']:7d} {p['mean_torque_error']:9.2f} "
+              f"{p['rms_torque_error']:9.2f} {p['period_error_mean']:10.3f} {p['work_into_vehicle_J']:11.1f} "
+              f"{p['dissipated_J']:11.1f} {eff:>7}")
+    print("(last row: overall; N*m, N*m*s^0.5, J)")
+    e = r["energy_balance"]
+    if e:
+        print(f"energy balance over the recording: stored change {e['stored_change_J']:.6g} J, net work "
+              f"{e['net_work_J']:.6g} J, residual {e['residual_J']:.3e} J ({e['relative_residual']:.1e} relative)")
+    t = r["timing"]
+    if t.get("samples", 0) >= 3:
+        print(f"timing: {t['samples']} samples at {t['rate_hz']:.3f} Hz (simulated), {t['samples_missing']} "
+              f"missing; receive jitter p50 {t['receive_jitter_p50_s'] * 1e3:.3f} ms, p99 "
+              f"{t['receive_jitter_p99_s'] * 1e3:.3f} ms; {t['sim_s_per_wall_s']:.2f} simulated s per wall s; "
+              f"overruns {t['overruns']}, late commands {t['late_commands']}, watchdog trips {t['watchdog_trips']}")
+    print("messages: " + ", ".join(f"{k} {v}" for k, v in sorted(r["message_counts"].items())))
+    if "csv" in r:
+        print(f"samples CSV: {r['csv']}; plots: {', '.join(r['plots'])}")

@@ -1,0 +1,122 @@
+"""Re-run a recording through a fresh plant and compare with what was recorded.
+
+The plant's parameters come from the recorded ``/cvt/parameters``. The
+commands: for a lockstep recording the recorded ``/cvt/pwm_cmd`` stream (the
+k-th command runs period k, as the lockstep plant takes them); for a
+real-time one the commands the period reports say were applied (when a
+command arrives in real time is not reproducible, what it did is). Samples
+are stepped with the same calls, in the same floating-point order, as the
+plant node makes, so a lockstep recording is reproduced bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..model import Actuator, Parameters, Plant, PwmCommand
+from .analyze import load_run, stamp_ns
+from .reader import decoded_messages
+
+COMPARED = ("flywheel_angle", "output_angle", "flywheel_speed", "output_speed", "spring_input_angle")
+
+
+@dataclass
+class Comparison:
+    clock_mode: str
+    periods: int
+    samples: int
+    identical: bool
+    max_abs_deviation: dict[str, float]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"clock_mode": self.clock_mode, "periods": self.periods, "samples": self.samples,
+                "identical": self.identical, "max_abs_deviation": self.max_abs_deviation}
+
+
+def _command(msg: Any) -> PwmCommand:
+    return PwmCommand(Actuator(int(msg.actuator)), float(msg.on_time), float(msg.period),
+                      float(msg.torque_reference))
+
+
+def resimulate(bag: str | Path) -> Comparison:
+    run = load_run(bag)
+    doc = run.parameters
+    if not doc or "model" not in doc:
+        raise ValueError(f"{bag}: no /cvt/parameters recorded: cannot rebuild the plant")
+    params = Parameters.from_mapping(doc["model"], source=f"{bag}:/cvt/parameters")
+    mode = str(doc.get("clock_mode", "realtime"))
+    sample_ns = int(doc["sample_ns"])
+    epoch = int(doc.get("epoch_ns", 0))
+    cycles = sorted(run.cycles, key=lambda c: c.period_index)
+    if not cycles or cycles[0].period_index != 0:
+        raise ValueError(f"{bag}: the recording does not start at period 0: start the recorder before the plant")
+    n_periods = cycles[-1].period_index + 1
+    if mode == "lockstep":
+        commands = [_command(m) for _, m in run.commands]
+    else:
+        by_period = {int(c.period_index): c for c in cycles}
+        missing = [k for k in range(1, n_periods) if k not in by_period]
+        if missing:
+            raise ValueError(f"{bag}: period reports missing for periods {missing[:5]}: cannot resimulate")
+        commands = [_command(by_period[k]) for k in range(1, n_periods)]  # period k's applied command
+    # Recorded states by sample index.
+    recorded: dict[int, np.ndarray] = {}
+    for _, _, msg in decoded_messages(bag, {"/cvt/state"}):
+        k = round((stamp_ns(msg) - epoch) / sample_ns)
+        recorded[k] = np.array([getattr(msg, f) for f in COMPARED])
+    plant = Plant(params, PwmCommand(period=params.pwm_period))
+    if mode == "lockstep":
+        sim = _lockstep(plant, commands, n_periods, sample_ns)
+    else:
+        sim = _realtime(plant, commands, n_periods, sample_ns)
+    common = sorted(set(sim) & set(recorded))
+    if not common:
+        raise ValueError(f"{bag}: no recorded state sample falls in the resimulated span")
+    a = np.array([sim[i] for i in common])
+    b = np.array([recorded[i] for i in common])
+    dev = np.abs(a - b).max(axis=0)
+    return Comparison(mode, plant.period_index, len(common), bool(np.array_equal(a, b)),
+                      {f: float(d) for f, d in zip(COMPARED, dev, strict=True)})
+
+
+def _row(plant: Plant) -> np.ndarray:
+    x = plant.sample().state[0]
+    return np.array([x[0], x[1], x[2], x[3], x[4]])
+
+
+def _lockstep(plant: Plant, commands: list[PwmCommand], n_periods: int, sample_ns: int) -> dict[int, np.ndarray]:
+    """The lockstep node's loop: period k runs the k-th command; samples on idx * (sample_ns / 1e9)."""
+    sim: dict[int, np.ndarray] = {}
+    sample_s = sample_ns / 1e9
+    index = 0
+    for k in range(min(n_periods, len(commands) + 1)):
+        if k > 0:
+            plant.apply_at_boundary(commands[k - 1])
+        end_ns = plant.period_start_ns + plant.command.period_ns
+        while round(index * sample_s * 1e9) < end_ns:
+            plant.advance_to(max(index * sample_s, plant.time))
+            sim[index] = _row(plant)
+            index += 1
+        plant.advance_to(end_ns / 1e9)
+    return sim
+
+
+def _realtime(plant: Plant, commands: list[PwmCommand], n_periods: int, sample_ns: int) -> dict[int, np.ndarray]:
+    """The real-time node's stepping: sample k at k * sample_ns / 1e9; a period's command is
+    pending before its boundary is crossed (as a command that arrived in time is)."""
+    sim: dict[int, np.ndarray] = {}
+    index = 0
+    while True:
+        t = index * sample_ns / 1e9
+        if round(t * 1e9) >= plant.period_start_ns + plant.command.period_ns:  # this step crosses a boundary
+            nxt = plant.period_index + 1
+            if nxt >= n_periods or nxt > len(commands):
+                return sim
+            plant.set_command(commands[nxt - 1])
+        plant.advance_to(max(t, plant.time))
+        sim[index] = _row(plant)
+        index += 1

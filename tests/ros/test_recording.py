@@ -1,0 +1,254 @@
+"""Recording, replay and resimulation with the real executables.
+
+The module records one 60 s real-time run at 1 kHz (plant, controller,
+recorder as processes; a probe node here holds the setpoint and keeps what
+it received), then checks the bag with an independent reader (rosbags),
+our analyzer, replay and resimulation. Two shorter runs check a hard kill
+of the recorder and a lockstep recording.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
+
+from mcap.reader import make_reader  # noqa: E402
+from mcap.stream_reader import StreamReader  # noqa: E402
+from nodes_harness import Nodes, Probe, exe  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+
+from cvt_sim.nodes.common import STREAM_QOS  # noqa: E402
+from cvt_sim_interfaces.msg import PlantState  # noqa: E402
+
+SECONDS = 60.0
+STATE_FIELDS = ("mode", "period_index", "time_in_period", "flywheel_angle", "spring_input_angle", "output_angle",
+                "flywheel_speed", "spring_input_speed", "output_speed", "spring_torque", "damper_torque",
+                "energy_residual", "watchdog_trips")
+
+
+def stamp(m: Any) -> int:
+    return int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+
+
+def published(log: str) -> tuple[int, int]:
+    m = re.search(r"published (\d+) samples and (\d+) period reports", log)
+    assert m, log[-2000:]
+    return int(m.group(1)), int(m.group(2))
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([exe("cvt-sim"), *args], capture_output=True, text=True, timeout=300)
+
+
+def hold(probe: Probe, cond: Any, timeout: float) -> bool:
+    """Spin the probe, publishing the 600 N*m setpoint every 50 ms, until cond()."""
+    end = time.monotonic() + timeout
+    last = 0.0
+    while time.monotonic() < end:
+        if time.monotonic() - last > 0.05:
+            probe.setpoint_pub.publish(Float64(data=600.0))
+            last = time.monotonic()
+        rclpy.spin_once(probe.node, timeout_sec=0.01)
+        if cond():
+            return True
+    return False
+
+
+@pytest.fixture(scope="module")
+def run60(ros: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    tmp = tmp_path_factory.mktemp("rec60")
+    n = Nodes(tmp)
+    probe = Probe("probe_recording")
+    try:
+        n.start("recorder", "-p", f"bag_directory:={tmp}", "-p", "name:=run60")
+        n.start("controller")
+        assert hold(probe, lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)
+        # Time 0 once controller, recorder and this probe all read /cvt/state: nothing is missed.
+        n.start("plant", "-p", "realtime_min_subscribers:=3")
+        assert hold(probe, lambda: len(probe.states) > 1 and
+                    stamp(probe.states[-1]) - stamp(probe.states[0]) >= SECONDS * 1e9, SECONDS + 60.0), \
+            n.log("plant")[-1000:]
+        plant = n.procs.pop("plant")
+        os.killpg(plant.pid, signal.SIGINT)
+        assert plant.wait(timeout=10) == 0, n.log("plant")[-2000:]
+        hold(probe, lambda: False, 1.0)  # what is still on the wire
+        recorder = n.procs.pop("recorder")
+        os.killpg(recorder.pid, signal.SIGINT)
+        rec_code = recorder.wait(timeout=30)
+        codes = n.close()
+        yield {"bag": tmp / "run60", "states": list(probe.states), "cycles": list(probe.cycles),
+               "published": published(n.log("plant")), "recorder_code": rec_code,
+               "recorder_log": n.log("recorder"), "codes": codes, "tmp": tmp}
+    finally:
+        n.close()
+        probe.close()
+
+
+def test_sigint_leaves_a_complete_bag(run60: dict[str, Any]) -> None:
+    assert run60["recorder_code"] == 0, run60["recorder_log"][-2000:]
+    assert all(c == 0 for c in run60["codes"].values()), run60["codes"]
+    bag = run60["bag"]
+    assert (bag / "metadata.yaml").is_file() and (bag / "run60_0.mcap").is_file()
+    with (bag / "run60_0.mcap").open("rb") as f:
+        reader = make_reader(f)
+        header = reader.get_header()
+        summary = reader.get_summary()
+    assert header.profile == "ros2"
+    assert summary is not None and summary.statistics is not None
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+    assert all("offered_qos_profiles" in c.metadata for c in summary.channels.values())
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    state_schema = next(s for s in summary.schemas.values() if s.name == "cvt_sim_interfaces/msg/PlantState")
+    assert b"MSG: std_msgs/Header" in state_schema.data and b"MSG: builtin_interfaces/Time" in state_schema.data
+    assert "/cvt/state: " in run60["recorder_log"]  # the per-topic counts, printed at the end
+
+
+def test_counts_recorded_equal_counts_published(run60: dict[str, Any]) -> None:
+    from cvt_sim.bag import bag_counts
+
+    samples, reports = run60["published"]
+    assert samples >= SECONDS * 1000
+    counts = bag_counts(run60["bag"])
+    assert counts["/cvt/state"] == samples, (counts, samples)
+    assert counts["/cvt/joint_states"] == samples
+    assert counts["/cvt/spring_torque"] == samples
+    assert counts["/cvt/cycle"] == reports, (counts, reports)
+
+
+def test_rosbags_reads_every_message_as_published(run60: dict[str, Any]) -> None:
+    # An independent reader; our message types come from the definitions in the file.
+    from rosbags.highlevel import AnyReader
+
+    received = {stamp(m): m for m in run60["states"]}
+    recorded = {}
+    joint = {}
+    with AnyReader([run60["bag"]]) as reader:
+        conns = [c for c in reader.connections if c.topic in ("/cvt/state", "/cvt/joint_states")]
+        for conn, _, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            (recorded if conn.topic == "/cvt/state" else joint)[stamp(m)] = m
+    common = set(received) & set(recorded)
+    assert len(common) >= 0.99 * len(received) and len(common) >= SECONDS * 1000 * 0.99
+    for k in common:
+        a, b = received[k], recorded[k]
+        assert all(getattr(a, f) == getattr(b, f) for f in STATE_FIELDS), k
+        j = joint[k]
+        assert list(j.name) == ["flywheel", "spring_input", "output"]
+        assert list(j.position) == [b.flywheel_angle, b.spring_input_angle, b.output_angle]
+        assert list(j.velocity) == [b.flywheel_speed, b.spring_input_speed, b.output_speed]
+
+
+def test_analyze_reports_the_run(run60: dict[str, Any], tmp_path: Path) -> None:
+    r = run_cli("analyze", str(run60["bag"]), "--out", str(tmp_path / "an"), "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    hold_phase = max(rep["phases"], key=lambda p: p["periods"])
+    assert hold_phase["setpoint"] == 600.0 and hold_phase["periods"] >= 1100
+    assert abs(hold_phase["mean_torque_error"]) < 0.05 * 600.0
+    assert rep["timing"]["samples_missing"] == 0 and rep["timing"]["stamp_step_max_s"] == pytest.approx(1e-3)
+    assert abs(rep["energy_balance"]["relative_residual"]) < 1e-9
+    assert rep["message_counts"]["/cvt/state"] == run60["published"][0]
+    for name in ("torque.png", "speeds.png", "energies.png", "period_error.png", "samples.csv"):
+        assert (tmp_path / "an" / name).stat().st_size > 1000
+
+
+def test_replay_reproduces_sequence_and_timing(run60: dict[str, Any], nodes: Nodes, ros: None) -> None:
+    node = Node("probe_replay")
+    got: list[tuple[float, int]] = []
+    node.create_subscription(PlantState, "/replayed/state", lambda m: got.append((time.monotonic(), stamp(m))),
+                             STREAM_QOS)
+    try:
+        nodes.start("replay", argv=(str(run60["bag"]), "--topics", "/cvt/state", "--remap",
+                                    "/cvt/state:=/replayed/state", "--duration", "5", "--wait-for-subscribers", "1"))
+        end = time.monotonic() + 30
+        while time.monotonic() < end and nodes.procs["replay"].poll() is None:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        for _ in range(50):
+            rclpy.spin_once(node, timeout_sec=0.01)
+        assert nodes.procs["replay"].wait(timeout=10) == 0, nodes.log("replay")
+    finally:
+        node.destroy_node()
+    from cvt_sim.bag import raw_messages
+
+    rec = [(m.log_time, m) for m in raw_messages(run60["bag"], {"/cvt/state"})]
+    first = rec[0][0]
+    rec = [(t, m) for t, m in rec if t - first <= 5e9]
+    rec_stamps = [stamp(deserialize_message(m.data, PlantState)) for _, m in rec]
+    assert [s for _, s in got] == rec_stamps  # the same messages, in the same order
+    arrival = np.array([a for a, _ in got]) - got[0][0]
+    logged = (np.array([t for t, _ in rec]) - rec[0][0]) / 1e9
+    lag = arrival - logged
+    # Replay sleeps to absolute deadlines from its start; what is left is wake-up and
+    # transport latency (well under 1 ms typically, a few ms on this loaded 2-core VM).
+    # 20 ms over 5 s bounds a wrong rate (1 % would be 50 ms) and lost timing.
+    assert np.max(np.abs(lag)) < 0.020 and np.percentile(np.abs(lag), 99) < 0.010, \
+        (np.max(np.abs(lag)), np.percentile(np.abs(lag), 99))
+
+
+def test_resimulating_the_realtime_recording(run60: dict[str, Any]) -> None:
+    r = subprocess.run([exe("replay"), str(run60["bag"]), "--resimulate", "--json"], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    c = json.loads(r.stdout)
+    assert c["clock_mode"] == "realtime" and c["samples"] >= SECONDS * 1000
+    # Commands act at period boundaries and the reports say which one did: the
+    # run is reproduced exactly, whatever the wall-clock timing was.
+    assert c["identical"], c["max_abs_deviation"]
+
+
+def test_hard_kill_leaves_a_readable_bag(nodes: Nodes, probe: Probe, tmp_path: Path) -> None:
+    nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=killed")
+    nodes.start("plant", "-p", "realtime_min_subscribers:=2")  # the recorder and this probe
+    assert probe.spin_until(lambda: len(probe.states) >= 3000, 30.0)
+    killed_at = time.monotonic()
+    arrivals_before = len(probe.states)
+    nodes.kill("recorder")
+    mcap_path = tmp_path / "killed" / "killed_0.mcap"
+    n_state = 0
+    with mcap_path.open("rb") as f:
+        try:
+            for rec in StreamReader(f, emit_chunks=False).records:
+                if type(rec).__name__ == "Message":
+                    n_state += 1
+        except Exception:  # the torn tail
+            pass
+    assert not (tmp_path / "killed" / "metadata.yaml").exists()
+    # Chunks close every 0.5 s: at most about a second of data (3 topics at 1 kHz) is lost.
+    assert n_state >= 3 * (arrivals_before - 1000), (n_state, arrivals_before, time.monotonic() - killed_at)
+    r = run_cli("recover", str(tmp_path / "killed"))
+    assert r.returncode == 0, r.stderr
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([tmp_path / "killed_recovered"]) as reader:
+        assert reader.message_count >= n_state - 2
+
+
+def test_resimulating_a_lockstep_recording_is_identical(nodes: Nodes, probe: Probe, tmp_path: Path) -> None:
+    nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=lock")
+    nodes.start("controller", "-p", "use_sim_time:=true")
+    assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)
+    probe.publish_setpoint(600.0, 0.5)
+    nodes.start("plant", "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=200.0",
+                "-p", "lockstep_min_subscribers:=3")  # controller, recorder, this probe
+    assert probe.spin_until(lambda: len(probe.cycles) >= 60, 60.0), nodes.log("plant")[-1000:]
+    nodes.close()
+    r = subprocess.run([exe("replay"), str(tmp_path / "lock"), "--resimulate", "--json"], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    c = json.loads(r.stdout)
+    assert c["clock_mode"] == "lockstep" and c["identical"] and c["periods"] >= 50, c
