@@ -1,14 +1,15 @@
-"""ruff on the project and mypy --strict on the model core run as tests."""
+"""ruff on the project and mypy --strict on the ROS-free core (model, bag) run as tests."""
 
 from __future__ import annotations
 
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
-from conftest import ROOT
+ROOT = Path(__file__).resolve().parents[1]
 
 PKG = ROOT / "src" / "cvt_sim"
 
@@ -23,14 +24,15 @@ def test_ruff() -> None:
     assert r.returncode == 0, r.stdout + r.stderr
 
 
-def test_mypy_strict_on_the_model_core() -> None:
+def test_mypy_strict_on_the_core() -> None:
     r = _run(sys.executable, "-m", "mypy", "--strict", "--no-incremental", "--cache-dir=/dev/null",
-             str(PKG / "cvt_sim" / "model"))
+             str(PKG / "cvt_sim" / "model"), str(PKG / "cvt_sim" / "bag"))
     assert r.returncode == 0, r.stdout + r.stderr
 
 
-def test_the_model_core_imports_no_ros() -> None:
-    code = ("import sys, cvt_sim.model, cvt_sim.model.paper, cvt_sim.model.scenario; "
+def test_the_core_imports_no_ros() -> None:
+    code = ("import sys, cvt_sim.model, cvt_sim.model.paper, cvt_sim.model.scenario, cvt_sim.bag, "
+            "cvt_sim.bag.analyze, cvt_sim.bag.resimulate; "
             "bad = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py', 'std_msgs')]; "
             "print(bad); sys.exit(1 if bad else 0)")
     r = _run(sys.executable, "-c", code)

@@ -246,7 +246,11 @@ def test_resimulating_a_lockstep_recording_is_identical(nodes: Nodes, probe: Pro
     nodes.start("plant", "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=200.0",
                 "-p", "lockstep_min_subscribers:=3")  # controller, recorder, this probe
     assert probe.spin_until(lambda: len(probe.cycles) >= 60, 60.0), nodes.log("plant")[-1000:]
-    nodes.close()
+    # The plant first (its last samples reach the recorder before it goes), the recorder last.
+    for name in ("plant", "controller", "recorder"):
+        p = nodes.procs.pop(name)
+        os.killpg(p.pid, signal.SIGINT)
+        assert p.wait(timeout=30) == 0, nodes.log(name)[-2000:]
     r = subprocess.run([exe("replay"), str(tmp_path / "lock"), "--resimulate", "--json"], capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr

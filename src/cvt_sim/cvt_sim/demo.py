@@ -20,6 +20,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -99,19 +100,22 @@ def summarize(data: Collected, duration: float) -> dict[str, Any]:
 
 
 def print_summary(s: dict[str, Any]) -> None:
+    from .bag.analyze import format_efficiency
+
     print(f"cvt_sim demo: {s['duration']:.1f} s, {s['cycles']} periods")
     print(f"{'phase':>22} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'vehicle J':>11} "
-          f"{'flywheel dJ':>12} {'damper J':>11} {'eff.':>7}")
+          f"{'flywheel dJ':>12} {'damper J':>11} {'eff.':>8}")
     for p in s["phases"]:
         if not p["periods"]:
             print(f"{p['phase']:>22}   (no periods)")
             continue
         print(f"{p['phase']:>22} {p['setpoint']:9.1f} {p['periods']:7d} {p['mean_torque_error']:9.2f} "
               f"{p['rms_torque_error']:9.2f} {p['work_into_vehicle_J']:11.1f} {p['flywheel_energy_change_J']:12.1f} "
-              f"{p['dissipated_J']:11.1f} {'n/a' if p['efficiency'] is None else format(p['efficiency'], '.2%'):>7}")
-    print("  (N*m, J; vehicle J: work of spring and damper on the output shaft; eff.: driving, vehicle J per\n"
-          "   energy drawn from flywheel and spring; braking, energy recovered per energy taken. The paper's\n"
-          "   damper sits across the spring: each engagement at the flywheel's slip speed dissipates most of it.)")
+              f"{p['dissipated_J']:11.1f} {format_efficiency(p['efficiency']):>8}")
+    print("  (N*m, J; vehicle J: work of spring and damper on the output shaft; eff.: driving, vehicle J\n"
+          "   per energy drawn from flywheel and spring; braking, energy recovered per energy taken, 'net loss'\n"
+          "   when flywheel and spring lost energy while braking. The paper's damper sits across the spring:\n"
+          "   each engagement at the flywheel's slip speed dissipates most of the energy moved.)")
     t = s["timing"]
     if t:
         print(f"timing: {t.get('samples', 0)} samples ({t.get('samples_missed', 0)} missed by this monitor), "
@@ -129,7 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--strategy", choices=("threshold", "optimal"), default="threshold")
     ap.add_argument("--rate", type=float, default=1000.0, help="plant sample rate [Hz]")
     ap.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    ap.add_argument("--log-dir", default="out/demo", help="node logs go here")
+    ap.add_argument("--log-dir", default="out/demo", help="node logs and the analysis of the recording go here")
+    ap.add_argument("--bag-dir", default="bags", help="the run is recorded to BAG_DIR/demo_<date>_<time>")
+    ap.add_argument("--no-record", action="store_true", help="do not record the run")
     args = ap.parse_args(argv)
     if not (math.isfinite(args.duration) and 0 < args.duration <= 3600):
         ap.error(f"--duration = {args.duration!r} is out of range: allowed (0, 3600] s")
@@ -151,11 +157,17 @@ def main(argv: list[str] | None = None) -> int:
     times = [a * args.duration for _, a, _, _ in PHASES]
     values = [v for _, _, _, v in PHASES]
     fmt = lambda xs: "[" + ",".join(f"{x:.6f}" for x in xs) + "]"
+    record = not args.no_record
+    readers = 4 if record else 3
+    bag = Path(args.bag_dir) / datetime.now().strftime("demo_%Y%m%d_%H%M%S")
     cmds = {
+        "recorder": [*node_command("recorder"), "--ros-args", "-p", f"bag_directory:={bag.parent}",
+                     "-p", f"name:={bag.name}"],
         "plant": [*node_command("plant"), "--ros-args", "-p", f"clock_mode:={args.clock}",
                   "-p", f"publish_rate_hz:={args.rate}", "-p", f"load_torque:={DEMO_LOAD}",
-                  # lockstep: start once controller, setpoint and this monitor all read the state
-                  "-p", "lockstep_min_subscribers:=3"],
+                  # Time 0 once controller, setpoint, this monitor (and the recorder) all read
+                  # the state: the recording and the summary miss nothing.
+                  "-p", f"lockstep_min_subscribers:={readers}", "-p", f"realtime_min_subscribers:={readers}"],
         "controller": [*node_command("controller"), "--ros-args", "-p", f"strategy:={args.strategy}", *sim],
         "setpoint": [*node_command("setpoint"), "--ros-args", "-p", "profile:=steps",
                      "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}", "-p", "value:=600.0",
@@ -172,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         data.last_state = m
     node.create_subscription(PlantState, "/cvt/state", on_state, STREAM_QOS)
     procs = []
+    recorder = start(cmds["recorder"], logs / "recorder.log", env) if record else None
     interrupted = False
     try:
         # Controller and setpoint first, so that the plant's first samples find them.
@@ -199,18 +212,35 @@ def main(argv: list[str] | None = None) -> int:
             rclpy.spin_once(node, timeout_sec=0.01)
         node.destroy_node()
         rclpy.try_shutdown()
+        # The recorder last, once everything it should keep has reached it.
+        rec_code = stop([recorder], timeout=30.0)[0] if recorder is not None else None
     summary = summarize(data, args.duration)
     summary["clock"] = args.clock
     summary["strategy"] = args.strategy
     summary["exit_codes"] = dict(zip(("setpoint", "controller", "plant"), codes, strict=False))
     summary["interrupted"] = interrupted
     summary["logs"] = str(logs)
+    if recorder is not None:
+        summary["exit_codes"]["recorder"] = rec_code
+        summary["bag"] = str(bag)
+        if rec_code == 0:
+            from .bag.analyze import analyze
+
+            report = analyze(bag, logs / "analysis")
+            summary["analysis"] = {"plots": report["plots"], "csv": report["csv"],
+                                   "message_counts": report["message_counts"],
+                                   "energy_balance": report["energy_balance"]}
     if args.json:
         print(json.dumps(summary))
     else:
         print_summary(summary)
         print(f"node logs: {logs}; exit codes {summary['exit_codes']}")
-    return 0 if all(c == 0 for c in codes) else 1
+        if "analysis" in summary:
+            a = summary["analysis"]
+            print(f"recorded: {bag} ({sum(a['message_counts'].values())} messages); "
+                  f"`cvt-sim analyze {bag}` wrote {logs / 'analysis'}: {', '.join(Path(p).name for p in a['plots'])}, "
+                  f"{Path(a['csv']).name}; replay: `ros2 run cvt_sim replay {bag}`")
+    return 0 if all(c == 0 for c in summary["exit_codes"].values()) else 1
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.figure import Figure
 
 from .model.paper import Table3Row
 from .model.plant import Samples
@@ -49,7 +50,7 @@ def figure7(rows: list[Table3Row], path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def save_figure(fig: "plt.Figure", path: Path) -> Path:
+def save_figure(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -115,6 +115,13 @@ def phase_figures(reports: Sequence[Any]) -> dict[str, Any]:
     }
 
 
+def format_efficiency(eff: float | None) -> str:
+    """For tables: n/a (nothing moved), 'net loss' (the stores lost energy while braking), or a percentage."""
+    if eff is None:
+        return "n/a"
+    return "net loss" if eff < 0 else f"{eff:.2%}"
+
+
 def phases(cycles: Sequence[Any]) -> list[list[Any]]:
     """Consecutive periods with the same torque reference."""
     out: list[list[Any]] = []
@@ -201,14 +208,14 @@ def write_csv(run: Run, path: Path) -> Path:
 def print_report(r: dict[str, Any]) -> None:
     print(f"bag {r['bag']}")
     print(f"{'from [s]':>9} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'L2/period':>10} "
-          f"{'vehicle J':>11} {'damper J':>11} {'eff.':>7}")
+          f"{'vehicle J':>11} {'damper J':>11} {'eff.':>8}")
     for p in [*r["phases"], {"start": math.nan, "setpoint": math.nan, **r["overall"]}]:
         if not p.get("periods"):
             continue
-        eff = "n/a" if p["efficiency"] is None else f"{p['efficiency']:.2%}"
+        eff = format_efficiency(p["efficiency"])
         print(f"{p['start']:9.2f} {p['setpoint']:9.1f} {p['periods']:7d} {p['mean_torque_error']:9.2f} "
               f"{p['rms_torque_error']:9.2f} {p['period_error_mean']:10.3f} {p['work_into_vehicle_J']:11.1f} "
-              f"{p['dissipated_J']:11.1f} {eff:>7}")
+              f"{p['dissipated_J']:11.1f} {eff:>8}")
     print("(last row: overall; N*m, N*m*s^0.5, J)")
     e = r["energy_balance"]
     if e:

@@ -1,10 +1,10 @@
 """Re-run a recording through a fresh plant and compare with what was recorded.
 
-The plant's parameters come from the recorded ``/cvt/parameters``. The
-commands: for a lockstep recording the recorded ``/cvt/pwm_cmd`` stream (the
-k-th command runs period k, as the lockstep plant takes them); for a
-real-time one the commands the period reports say were applied (when a
-command arrives in real time is not reproducible, what it did is). Samples
+The plant's parameters come from the recorded ``/cvt/parameters``. The PWM
+commands are the ones each period report says were applied: in real time
+when a command arrives is not reproducible, what it did is (the watchdog's
+releases included); for lockstep they are checked against the recorded
+``/cvt/pwm_cmd`` stream (the k-th command runs period k). Samples
 are stepped with the same calls, in the same floating-point order, as the
 plant node makes, so a lockstep recording is reproduced bit for bit.
 """
@@ -55,14 +55,15 @@ def resimulate(bag: str | Path) -> Comparison:
     if not cycles or cycles[0].period_index != 0:
         raise ValueError(f"{bag}: the recording does not start at period 0: start the recorder before the plant")
     n_periods = cycles[-1].period_index + 1
-    if mode == "lockstep":
-        commands = [_command(m) for _, m in run.commands]
-    else:
-        by_period = {int(c.period_index): c for c in cycles}
-        missing = [k for k in range(1, n_periods) if k not in by_period]
-        if missing:
-            raise ValueError(f"{bag}: period reports missing for periods {missing[:5]}: cannot resimulate")
-        commands = [_command(by_period[k]) for k in range(1, n_periods)]  # period k's applied command
+    by_period = {int(c.period_index): c for c in cycles}
+    missing = [k for k in range(1, n_periods) if k not in by_period]
+    if missing:
+        raise ValueError(f"{bag}: period reports missing for periods {missing[:5]}: cannot resimulate")
+    commands = [_command(by_period[k]) for k in range(1, n_periods)]  # period k's applied PWM command
+    issued = [_command(m) for _, m in run.commands]
+    if mode == "lockstep" and len(issued) >= len(commands) and issued[:len(commands)] != commands:
+        raise ValueError(f"{bag}: the recorded /cvt/pwm_cmd stream differs from the commands the reports "
+                         "say were applied")
     # Recorded states by sample index.
     recorded: dict[int, np.ndarray] = {}
     for _, _, msg in decoded_messages(bag, {"/cvt/state"}):

@@ -161,7 +161,7 @@ class BagWriter:
         """Close the chunk in progress if it is older than ``flush_interval`` (bounded loss on a kill)."""
         now = time.monotonic()
         if self._writer is not None and now - self._last_flush >= self.flush_interval:
-            self._writer.flush()
+            self._writer.flush()  # type: ignore[no-untyped-call]
             self._last_flush = now
 
     def finish(self, extra_metadata: Mapping[str, str] | None = None) -> BagStats:
@@ -172,7 +172,7 @@ class BagWriter:
         w.add_metadata("rosbag2", {"serialized_metadata": text})
         if extra_metadata:
             w.add_metadata("cvt_sim", dict(extra_metadata))
-        w.finish()
+        w.finish()  # type: ignore[no-untyped-call]
         assert self._file is not None
         self._file.close()
         self._writer = None

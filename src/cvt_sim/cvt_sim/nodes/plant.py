@@ -53,6 +53,7 @@ from ..model.plant import PeriodReport, Samples
 from .common import (
     COMMAND_QOS,
     LATCHED_QOS,
+    LOCKSTEP_STREAM_QOS,
     STREAM_QOS,
     RateLimitedLog,
     accepted,
@@ -164,11 +165,14 @@ class PlantNode(Node):
         self.ready: Prepared | None = None  # realtime: the next sample, computed ahead of its deadline
         self.cond = threading.Condition(self.lock)
 
-        self.pub_joint = self.create_publisher(JointState, "/cvt/joint_states", STREAM_QOS)
-        self.pub_torque = self.create_publisher(Float64, "/cvt/spring_torque", STREAM_QOS)
-        self.pub_state = self.create_publisher(PlantState, "/cvt/state", STREAM_QOS)
-        self.pub_cycle = self.create_publisher(CycleReport, "/cvt/cycle", STREAM_QOS)
-        self.pub_clock = self.create_publisher(Clock, "/clock", STREAM_QOS) if mode == "lockstep" else None
+        # Lockstep runs as fast as its readers allow: keep-all lets a reliable reader
+        # that falls behind (a recorder) hold the writer back instead of losing samples.
+        stream = LOCKSTEP_STREAM_QOS if mode == "lockstep" else STREAM_QOS
+        self.pub_joint = self.create_publisher(JointState, "/cvt/joint_states", stream)
+        self.pub_torque = self.create_publisher(Float64, "/cvt/spring_torque", stream)
+        self.pub_state = self.create_publisher(PlantState, "/cvt/state", stream)
+        self.pub_cycle = self.create_publisher(CycleReport, "/cvt/cycle", stream)
+        self.pub_clock = self.create_publisher(Clock, "/clock", stream) if mode == "lockstep" else None
         # The run's parameters, latched: recorders keep them, replay --resimulate uses them.
         self.pub_params = self.create_publisher(String, "/cvt/parameters", LATCHED_QOS)
         self.create_subscription(PwmCommandMsg, "/cvt/pwm_cmd", self.on_command, COMMAND_QOS)
@@ -488,11 +492,24 @@ class PlantNode(Node):
         m.mode_changes = r.mode_changes
         return m
 
+    def wait_acked(self, timeout: float) -> bool:
+        """Until every reliable reader has acknowledged what was published (or the timeout) [s]."""
+        from rclpy.duration import Duration
+
+        end = time.monotonic() + timeout
+        ok = True
+        for pub in (self.pub_joint, self.pub_torque, self.pub_state, self.pub_cycle, self.pub_clock):
+            if pub is not None:
+                ok &= pub.wait_for_all_acked(Duration(nanoseconds=max(int((end - time.monotonic()) * 1e9), 0)))
+        return ok
+
     def stop(self) -> None:
         self.running = False
         with self.cond:
             self.cond.notify_all()
         self.thread.join(timeout=2.0)
+        if not self.wait_acked(2.0):  # what is still queued reaches its readers before we go
+            self.get_logger().warning("shutdown: some samples were not acknowledged by every reader within 2 s")
         self.get_logger().info(f"published {self.published_samples} samples and {self.published_cycles} "
                                "period reports")
         if self.clock_mode == "realtime":

@@ -126,7 +126,9 @@ class RecorderNode(Node):
             self.get_logger().warning(f"{topic} ({type_name}) not recorded: {exc}")
             self.subs[topic] = None
             return
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+        # Keep-all: samples wait in the reader's queue rather than being dropped, and a
+        # keep-all writer (the lockstep plant) is held back when the queue is full.
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL,
                          reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
         self.types[topic] = type_name
