@@ -33,6 +33,17 @@ def exe(name: str) -> str:
     return str(Path(get_package_prefix("cvt_sim")) / "lib" / "cvt_sim" / name)
 
 
+def group_alive(pgid: int) -> bool:
+    """Whether any process (a child's children too) is left in a process group."""
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 class Nodes:
     """Starts executables; on close sends SIGINT to each group and checks exit codes."""
 
@@ -51,6 +62,7 @@ class Nodes:
         p = self.procs.pop(name)
         os.killpg(p.pid, signal.SIGKILL)
         p.wait(timeout=5)
+        assert not group_alive(p.pid), f"{name}: a process of its group survived SIGKILL"
 
     def close(self) -> dict[str, int]:
         codes = {}
@@ -63,6 +75,8 @@ class Nodes:
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 codes[name] = p.wait()
+        for name, p in self.procs.items():
+            assert not group_alive(p.pid), f"{name}: a process of its group is still running"
         self.procs.clear()
         return codes
 

@@ -256,3 +256,32 @@ def test_resimulating_a_lockstep_recording_is_identical(nodes: Nodes, probe: Pro
     assert r.returncode == 0, r.stdout + r.stderr
     c = json.loads(r.stdout)
     assert c["clock_mode"] == "lockstep" and c["identical"] and c["periods"] >= 50, c
+
+
+def test_topics_that_appear_later_and_sigterm(nodes: Nodes, ros: None, tmp_path: Path) -> None:
+    from std_msgs.msg import String
+
+    nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=late",
+                "-p", "topics:=['/cvt/*', '/late/*']", "-p", "discovery_interval_s:=0.2")
+    time.sleep(2.0)  # the recorder is up before the topic exists
+    node = Node("late_publisher")
+    pub = node.create_publisher(String, "/late/news", 10)
+    sent = 0
+    end = time.monotonic() + 15.0
+    while time.monotonic() < end and sent < 50:
+        if pub.get_subscription_count() > 0:  # matched: the recorder found it
+            pub.publish(String(data=f"item {sent}"))
+            sent += 1
+        rclpy.spin_once(node, timeout_sec=0.02)
+    time.sleep(0.5)
+    node.destroy_node()
+    p = nodes.procs.pop("recorder")
+    os.killpg(p.pid, signal.SIGTERM)
+    assert p.wait(timeout=30) == 0, nodes.log("recorder")
+    assert sent == 50
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([tmp_path / "late"]) as reader:
+        got = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()
+               if c.topic == "/late/news"]
+    assert got == [f"item {i}" for i in range(50)]

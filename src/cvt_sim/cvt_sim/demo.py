@@ -18,6 +18,7 @@ import random
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -118,8 +119,10 @@ def print_summary(s: dict[str, Any]) -> None:
           "   each engagement at the flywheel's slip speed dissipates most of the energy moved.)")
     t = s["timing"]
     if t:
+        pace = (f"{t.get('sim_s_per_wall_s', float('nan')):.2f} simulated s per wall s"
+                if s.get("clock") == "lockstep" else f"{t.get('rate_hz', float('nan')):.3f} Hz")
         print(f"timing: {t.get('samples', 0)} samples ({t.get('samples_missed', 0)} missed by this monitor), "
-              f"{t.get('sim_s_per_wall_s', float('nan')):.2f} simulated s per wall s; arrival jitter "
+              f"{pace}; arrival jitter "
               f"p50 {t.get('arrival_jitter_p50_s', float('nan')) * 1e3:.3f} ms, p99 "
               f"{t.get('arrival_jitter_p99_s', float('nan')) * 1e3:.3f} ms; overruns {t.get('overruns')}, "
               f"late commands {t.get('late_commands')}, watchdog trips {t.get('watchdog_trips')}; "
@@ -173,7 +176,14 @@ def main(argv: list[str] | None = None) -> int:
                      "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}", "-p", "value:=600.0",
                      *sim],
     }
-    rclpy.init()
+    from rclpy.signals import SignalHandlerOptions
+
+    # Ctrl-C (or SIGTERM) sets a flag: the run then stops its nodes, the recorder
+    # last, and prints what it has (rclpy's own handler would tear the context down).
+    stop_requested = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop_requested.set())
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     data = Collected()
     node = Node("cvt_demo_monitor", parameter_overrides=[])
     node.create_subscription(CycleReport, "/cvt/cycle", data.cycles.append, STREAM_QOS)
@@ -194,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(0.5)
         t0 = time.monotonic()
         first_stamp = None
-        while True:
+        while not stop_requested.is_set():
             rclpy.spin_once(node, timeout_sec=0.05)
             if data.stamps and first_stamp is None:
                 first_stamp = data.stamps[0]
@@ -204,16 +214,17 @@ def main(argv: list[str] | None = None) -> int:
             elapsed_sim = (data.stamps[-1] - first_stamp) if data.stamps and first_stamp is not None else 0.0
             if elapsed_sim >= args.duration or time.monotonic() - t0 > 20 + 5 * args.duration:
                 break
-    except KeyboardInterrupt:
-        interrupted = True
+        interrupted = stop_requested.is_set()
     finally:
         codes = stop(procs)
-        for _ in range(20):  # drain what is already on the wire
-            rclpy.spin_once(node, timeout_sec=0.01)
-        node.destroy_node()
-        rclpy.try_shutdown()
-        # The recorder last, once everything it should keep has reached it.
-        rec_code = stop([recorder], timeout=30.0)[0] if recorder is not None else None
+        try:
+            for _ in range(20):  # drain what is already on the wire
+                rclpy.spin_once(node, timeout_sec=0.01)
+            node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+            # The recorder last, once everything it should keep has reached it.
+            rec_code = stop([recorder], timeout=30.0)[0] if recorder is not None else None
     summary = summarize(data, args.duration)
     summary["clock"] = args.clock
     summary["strategy"] = args.strategy
