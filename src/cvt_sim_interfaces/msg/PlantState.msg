@@ -33,3 +33,5 @@ bool watchdog_active            # true while the watchdog holds both switches re
 uint64 watchdog_trips           # times the watchdog fired since start/reset
 uint64 overruns                 # samples published after their deadline (real-time clock)
 uint64 late_commands            # commands that arrived after the period they were meant for began
+uint64 refused_commands         # commands refused: bad fields or stamps (stale, future, out of order)
+uint64 dropped_commands         # commands lost to fault injection (fault_drop_probability)

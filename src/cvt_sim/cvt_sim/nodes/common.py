@@ -23,6 +23,8 @@ LOCKSTEP_STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=Rel
 # Commands and setpoints: reliable; the plant and controller use the latest, a
 # recorder that falls behind a little still gets every one.
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# Where only the newest value matters to the reader (the controller's setpoint).
+LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 # State that a late joiner needs (the run's parameters): the last one, kept for it.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -57,6 +59,25 @@ def validate_changes(current: Parameters, params: list[Parameter]) -> tuple[Para
         return current.replace(**changes), ""
     except ValueError as exc:
         return None, str(exc)
+
+
+def check_unknown_overrides(node: Node) -> None:
+    """A parameter given (file or -p) that the node does not declare is a typo: refuse it by name.
+
+    rclpy would ignore it silently and run with the default instead.
+    """
+    import difflib
+
+    given = getattr(node, "_parameter_overrides", {})
+    declared = set(node._parameters)
+    unknown = sorted(name for name in given if name not in declared)
+    if unknown:
+        hints = []
+        for name in unknown:
+            close = difflib.get_close_matches(name, sorted(declared), n=1)
+            hints.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+        raise ValueError(f"unknown parameter {', '.join(hints)} for node {node.get_name()}: "
+                         f"see `ros2 param describe` or the README for the declared ones")
 
 
 def refused(reason: str) -> SetParametersResult:
@@ -104,9 +125,11 @@ def run_node(make: "Callable[[], Node]", name: str, args: list[str] | None = Non
     its reason and the process exits 2.
     """
     import signal
+    import sys
     import threading
 
     import rclpy
+    from rclpy.exceptions import ParameterException
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
@@ -133,10 +156,11 @@ def run_node(make: "Callable[[], Node]", name: str, args: list[str] | None = Non
             executor.spin_once(timeout_sec=0.1)  # returns often enough to see the flags
     except KeyboardInterrupt:
         pass
-    except ValueError as exc:
+    except (ValueError, ParameterException) as exc:
         if node is not None:
             raise
-        print(f"{name}: {exc}")
+        # A bad start-up parameter (from a file or -p): its name and the allowed range.
+        print(f"{name}: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     finally:
         if node is not None:
@@ -145,3 +169,6 @@ def run_node(make: "Callable[[], Node]", name: str, args: list[str] | None = Non
                 stop()  # background threads first, before their publishers go
             node.destroy_node()
         rclpy.try_shutdown()
+    code = int(getattr(node, "exit_code", 0) or 0)
+    if code:
+        raise SystemExit(code)

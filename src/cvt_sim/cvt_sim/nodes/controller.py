@@ -34,9 +34,11 @@ from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 from ..model import Actuator, Plant, PwmCommand, optimal_on_time, threshold_on_time
 from .common import (
     COMMAND_QOS,
+    LATEST_QOS,
     STREAM_QOS,
     RateLimitedLog,
     accepted,
+    check_unknown_overrides,
     declare_model_parameters,
     refused,
     run_node,
@@ -59,12 +61,16 @@ class ControllerNode(Node):
         self.model = Plant(self.params)
         self.setpoint = 0.0
         self.sent_for: int = -1  # period index the last command was computed for
+        self.last_stamp = 0  # of the last state sample [ns]
         self.current = PwmCommand(period=self.params.pwm_period)
         self.log = RateLimitedLog(self)
         self.pub = self.create_publisher(PwmCommandMsg, "/cvt/pwm_cmd", COMMAND_QOS)
-        self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, COMMAND_QOS)
+        # The state first (the executor serves subscriptions in creation order), and
+        # only the latest setpoint kept: a flood of setpoints never delays a command.
         self.create_subscription(PlantState, "/cvt/state", self.on_state, STREAM_QOS)
+        self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
         self.add_on_set_parameters_callback(self.on_set_parameters)
+        check_unknown_overrides(self)
         self.get_logger().info(f"controller: {self.strategy} strategy, period {self.params.pwm_period:g} s")
 
     @staticmethod
@@ -103,11 +109,15 @@ class ControllerNode(Node):
 
     def on_state(self, msg: PlantState) -> None:
         k = int(msg.period_index)
-        if k < self.sent_for:
-            # The plant went back (reset or restarted): it runs no command of ours now.
-            self.get_logger().info(f"plant period index went back from {self.sent_for} to {k}: resynchronising")
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        # A plant that was reset or restarted shows a period index (or, restarted in
+        # lockstep, a stamp) going back: it runs no command of ours now.
+        if k < self.sent_for or stamp < self.last_stamp:
+            self.get_logger().info(f"plant went back (period {self.sent_for} -> {k}, stamp {self.last_stamp} -> "
+                                   f"{stamp} ns): resynchronising")
             self.sent_for = -1
             self.current = PwmCommand(period=self.params.pwm_period)
+        self.last_stamp = stamp
         if k <= self.sent_for or msg.time_in_period > 0.5 * self.current.period:
             return  # answer each period once, early in it
         period = self.params.pwm_period

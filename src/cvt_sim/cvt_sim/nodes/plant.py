@@ -49,6 +49,7 @@ from cvt_sim_interfaces.msg import CycleReport, PlantState
 from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
 from ..model import Actuator, Plant, PwmCommand
+from ..model.faults import CommandGate, Faults, FaultSettings
 from ..model.plant import PeriodReport, Samples
 from .common import (
     COMMAND_QOS,
@@ -57,6 +58,7 @@ from .common import (
     STREAM_QOS,
     RateLimitedLog,
     accepted,
+    check_unknown_overrides,
     declare_model_parameters,
     refused,
     run_node,
@@ -128,6 +130,16 @@ class PlantNode(Node):
         self.declare_parameter("spin_before_deadline_s", 2e-4, ParameterDescriptor(
             description="realtime clock: wake this early and spin to each sample's deadline [s], "
                         "[0, 0.5 / publish_rate_hz]; costs that share of a core", read_only=True))
+        for name, default, text in (
+                ("fault_angle_noise", 0.0, "std of Gaussian noise on published angles [rad], >= 0"),
+                ("fault_speed_noise", 0.0, "std of Gaussian noise on published speeds [rad/s], >= 0"),
+                ("fault_encoder_counts", 0, "encoder counts per revolution of published angles; 0 = exact"),
+                ("fault_command_delay", 0.0, "a command is taken this long after it arrives [s], >= 0 "
+                                             "(lockstep: rounded up to whole periods)"),
+                ("fault_drop_probability", 0.0, "probability of losing an arriving command, [0, 1]"),
+                ("fault_seed", 0, "seed of the injected faults (a run repeats with the same seed)")):
+            self.declare_parameter(name, default, ParameterDescriptor(description=f"fault injection: {text}",
+                                                                      read_only=True))
         self.declare_parameter("command_timeout_periods", 3, ParameterDescriptor(
             description="watchdog: release both switches after this many periods without a command, >= 1"))
         rate = float(self.get_parameter("publish_rate_hz").value)
@@ -149,10 +161,20 @@ class PlantNode(Node):
         self.rtf = float(self.get_parameter("real_time_factor").value)
         self.timeout_periods = int(self.get_parameter("command_timeout_periods").value)
 
+        g = lambda n: self.get_parameter(n).value
+        self.faults = Faults(FaultSettings(
+            angle_noise=float(g("fault_angle_noise")), speed_noise=float(g("fault_speed_noise")),
+            encoder_counts=int(g("fault_encoder_counts")), command_delay=float(g("fault_command_delay")),
+            drop_probability=float(g("fault_drop_probability")), seed=int(g("fault_seed"))))
+        # Lockstep consumes commands in order and may run ahead of their stamps (a
+        # command delay): only stamps from the future and out of order are refused there.
+        self.gate = CommandGate(stale_periods=math.inf) if mode == "lockstep" else CommandGate()
+        self.delayed: list[tuple[float, PwmCommand]] = []  # realtime: (monotonic due time, command)
+        self.refused_commands = 0
         self.plant = Plant(self.params, PwmCommand(period=self.params.pwm_period))
         self.lock = threading.Lock()
         self.log = RateLimitedLog(self)
-        self.command_queue: list[PwmCommand] = []
+        self.command_queue: list[PwmCommand | None] = []
         self.last_command_period = 0
         self.watchdog_active = False
         self.watchdog_trips = 0
@@ -182,6 +204,7 @@ class PlantNode(Node):
         self.running = True
         # Stamps = epoch (integer ns) + exact simulated time (integer ns): no float rounding.
         self.epoch_ns = self.get_clock().now().nanoseconds if mode == "realtime" else 0
+        check_unknown_overrides(self)
         self.publish_parameters()
         self.thread = threading.Thread(target=self.run_guarded, name="cvt-plant", daemon=True)
         self.get_logger().info(
@@ -195,25 +218,46 @@ class PlantNode(Node):
             cmd = PwmCommand(Actuator(int(msg.actuator)) if msg.actuator in (0, 1, 2) else msg.actuator,
                              float(msg.on_time), float(msg.period), float(msg.torque_reference))
         except ValueError as exc:
-            self.log.warn("bad_command", f"PWM command refused: {exc}")
+            with self.lock:
+                self.refused_commands += 1
+            field = str(exc).split(" ", 1)[0]  # one rate-limited line per field
+            self.log.warn(f"bad_command:{field}", f"PWM command refused: {exc}")
             return
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
         with self.cond:
-            issued = float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
+            issued = (stamp - self.epoch_ns) / 1e9 if stamp else 0.0  # simulated time it was computed at
+            reason = self.gate.check(issued, self.plant.time, self.plant.command.period)
+            if reason is not None:
+                self.refused_commands += 1
+                kind = next((k for k in ("stale", "ahead", "order") if k in reason), "stamp")
+                self.log.warn(f"bad_stamp:{kind}", f"PWM command refused: {reason}")
+                return
+            if self.faults.drop():
+                self.log.warn("dropped", f"fault injection: PWM command dropped ({self.faults.dropped} so far)")
+                if self.clock_mode == "lockstep":
+                    self.command_queue.append(None)  # the period still runs, with the last command
+                    self.cond.notify_all()
+                return
             # Real time: a command computed in an earlier period than the one now
             # running missed its boundary. (Lockstep waits for it: never late.)
-            if self.clock_mode == "realtime" and issued > 0.0 \
-                    and issued - self.epoch_ns / 1e9 < self.plant.period_start - 1e-9:
+            if self.clock_mode == "realtime" and stamp and issued < self.plant.period_start - 1e-9:
                 self.late_commands += 1
             if self.clock_mode == "lockstep":
                 self.command_queue.append(cmd)
+            elif self.faults.settings.command_delay > 0:
+                self.delayed.append((time.monotonic() + self.faults.settings.command_delay, cmd))
             else:
-                self.plant.set_command(cmd)
-                self._command_to_prepared(cmd)
-                self.last_command_period = self.plant.period_index
-                if self.watchdog_active:
-                    self.watchdog_active = False
-                    self.get_logger().info("watchdog: commands are back, switching resumes")
+                self._take(cmd)
             self.cond.notify_all()
+
+    def _take(self, cmd: PwmCommand) -> None:
+        """Real time: the command takes effect at the next boundary (lock held)."""
+        self.plant.set_command(cmd)
+        self._command_to_prepared(cmd)
+        self.last_command_period = self.plant.period_index
+        if self.watchdog_active:
+            self.watchdog_active = False
+            self.get_logger().info("watchdog: commands are back, switching resumes")
 
     def on_set_parameters(self, params: list[Parameter]) -> Any:
         for p in params:
@@ -239,6 +283,8 @@ class PlantNode(Node):
         with self.cond:
             self.plant.reset(PwmCommand(period=self.plant.params.pwm_period))
             self.ready = None
+            self.gate.reset()
+            self.delayed.clear()
             self.sample_index = 0
             self.command_queue.clear()
             self.last_command_period = 0
@@ -305,6 +351,8 @@ class PlantNode(Node):
                     start = time.monotonic()
                     self.reset_wall = False
                 k = self.sample_index
+                while self.delayed and self.delayed[0][0] <= time.monotonic():
+                    self._take(self.delayed.pop(0)[1])
                 if self.ready is None or self.ready.index != k:
                     self.ready = self._prepare(k)
             deadline = start + k * sample_s
@@ -371,15 +419,20 @@ class PlantNode(Node):
             if waited in (5.0,) or waited % 30.0 < 0.05 < waited:
                 self.get_logger().info("lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd")
         wall0 = time.monotonic()
+        delay_periods = self.faults.delay_periods(self.plant.command.period)
         while self.running and rclpy.ok():
             with self.cond:
                 k = self.plant.period_index
-                if k > 0:  # period k runs with the k-th command (the answer to period k-1)
+                # Period k runs with the (k - delay)-th command, the answer to period
+                # k - 1 - delay; a dropped one (None) leaves the last in place.
+                if k > delay_periods:
                     while self.running and len(self.command_queue) == 0:
                         self.cond.wait(0.1)
                     if not self.running:
                         return
-                    self.plant.apply_at_boundary(self.command_queue.pop(0))
+                    cmd = self.command_queue.pop(0)
+                    if cmd is not None:
+                        self.plant.apply_at_boundary(cmd)
                 end_ns = self.plant.period_start_ns + self.plant.command.period_ns
             # Samples of this period, on the global sample grid.
             while self.running:
@@ -442,19 +495,22 @@ class PlantNode(Node):
         js = JointState()
         js.header.stamp = stamp
         js.name = JOINTS
-        js.position = [float(x[0]), float(x[4]), float(x[1])]
-        js.velocity = [float(x[2]), float(s.omega2[0]), float(x[3])]
+        # What the sensors report: exact unless faults are injected.
+        th1, th2, th3 = (float(v) for v in self.faults.measure_angles(np.array([x[0], x[4], x[1]])))
+        w1, w2, w3 = (float(v) for v in self.faults.measure_speeds(np.array([x[2], s.omega2[0], x[3]])))
+        js.position = [th1, th2, th3]
+        js.velocity = [w1, w2, w3]
         js.effort = [p.input_torque, y, y + damper]
         st = PlantState()
         st.header.stamp = stamp
         st.mode = int(s.mode[0])
         st.period_index = p.period_index
         st.time_in_period = p.offset
-        st.flywheel_angle, st.output_angle = float(x[0]), float(x[1])
-        st.flywheel_speed, st.output_speed = float(x[2]), float(x[3])
-        st.spring_input_angle = float(x[4])
-        st.spring_input_speed = float(s.omega2[0])
-        st.deflection = float(x[4] - x[1])
+        st.flywheel_angle, st.output_angle = th1, th3
+        st.flywheel_speed, st.output_speed = w1, w3
+        st.spring_input_angle = th2
+        st.spring_input_speed = w2
+        st.deflection = th2 - th3
         st.spring_torque, st.damper_torque = y, damper
         st.load_torque, st.input_torque = p.load_torque, p.input_torque
         e = p.stored()
@@ -468,6 +524,8 @@ class PlantNode(Node):
         st.watchdog_trips = self.watchdog_trips
         st.overruns = self.overruns
         st.late_commands = self.late_commands
+        st.refused_commands = self.refused_commands
+        st.dropped_commands = self.faults.dropped
 
     def publish_cycle(self, r: PeriodReport) -> None:
         self.pub_cycle.publish(self.cycle_message(r))

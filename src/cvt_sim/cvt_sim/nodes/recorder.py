@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import fnmatch
 import importlib
+import threading
 import time
 from datetime import datetime
 from pathlib import Path
@@ -97,13 +98,15 @@ class RecorderNode(Node):
         self.subs: dict[str, Any] = {}
         self.types: dict[str, str] = {}
         self.closed = False
+        self.exit_code = 0
+        self.finished = threading.Event()  # run_node ends the process when this is set
         self.get_logger().info(f"recording {', '.join(self.patterns)} to {self.bag.directory}")
         for topic, (type_name, latched) in KNOWN_TOPICS.items():
             if self._wanted(topic):
                 self._subscribe(topic, type_name, reliable=True, latched=latched)
         self.discover()
         self.create_timer(interval, self.discover)
-        self.create_timer(0.1, self.bag.flush_if_due)  # quiet topics: chunks still close on time
+        self.create_timer(0.1, self.flush)  # quiet topics: chunks still close on time
 
     def _wanted(self, topic: str) -> bool:
         return any(fnmatch.fnmatchcase(topic, p) for p in self.patterns)
@@ -149,15 +152,42 @@ class RecorderNode(Node):
                 self.destroy_subscription(self.subs[topic])
                 self.subs[topic] = None
                 return
-        self.bag.write(topic, data, log_time=time.time_ns(), publish_time=int(info["source_timestamp"]),
-                       sequence=info.get("publication_sequence_number"))
+        try:
+            self.bag.write(topic, data, log_time=time.time_ns(), publish_time=int(info["source_timestamp"]),
+                           sequence=info.get("publication_sequence_number"))
+        except OSError as exc:
+            self.fail(exc)
+
+    def flush(self) -> None:
+        if self.closed:
+            return
+        try:
+            self.bag.flush_if_due()
+        except OSError as exc:
+            self.fail(exc)
+
+    def fail(self, exc: OSError) -> None:
+        """Out of disk space (or any write error): say so, close what can be closed, exit non-zero."""
+        self.get_logger().error(f"writing {self.bag.mcap_path} failed: {exc.strerror or exc} "
+                                f"(errno {exc.errno}); closing what was recorded and stopping")
+        self.exit_code = 1
+        self.stop()
+        self.finished.set()
 
     def stop(self) -> None:
         """Finish the bag: summary, metadata; print the counts."""
         if self.closed:
             return
         self.closed = True
-        stats = self.bag.finish()
+        try:
+            stats = self.bag.finish()
+        except OSError as exc:
+            # No room for the summary: the chunks already written stay readable
+            # (`cvt-sim recover` completes them elsewhere).
+            self.get_logger().error(f"finishing {self.bag.mcap_path} failed: {exc.strerror or exc}; the file is "
+                                    f"readable up to its last complete chunk: cvt-sim recover {self.bag.directory}")
+            self.exit_code = 1
+            stats = self.bag.stats
         lines = [f"  {t.name}: {t.count}" for t in stats.topics.values()]
         print(f"recorder: {stats.message_count} messages in {self.bag.directory}\n" + "\n".join(lines), flush=True)
 
