@@ -1,0 +1,143 @@
+"""Plant and controller on two "hosts": network namespaces joined by a veth pair.
+
+``launch_scripts/two_host`` builds the link; DDS runs over UDP on it. The
+plant (and a probe holding the setpoint) live in one namespace, the
+controller in the other. Skipped, with the reason, where the machine has
+no network namespaces (or, for delay and loss, no tc netem).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
+
+from nodes_harness import exe, group_alive
+
+ROOT = Path(__file__).resolve().parents[2]
+TWO_HOST = str(ROOT / "launch_scripts" / "two_host")
+
+
+def _check() -> int:
+    try:
+        return subprocess.run([TWO_HOST, "check"], capture_output=True, timeout=30).returncode
+    except (OSError, subprocess.TimeoutExpired):
+        return 1
+
+
+CHECK = _check()
+needs_netns = pytest.mark.skipif(CHECK == 1, reason="no network namespaces here (needs root / CAP_NET_ADMIN)")
+needs_netem = pytest.mark.skipif(CHECK != 0, reason="tc netem is not available in this kernel (no sch_netem): "
+                                                    "delay and loss cannot be injected")
+
+
+class TwoHosts:
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.cycles = tmp / "cycles.jsonl"
+
+    def start(self, host: str, name: str, *cmd: str) -> None:
+        log = (self.tmp / f"{name}.log").open("wb")
+        self.procs[name] = subprocess.Popen([TWO_HOST, "exec", host, *cmd], stdout=log, stderr=subprocess.STDOUT,
+                                            start_new_session=True)
+
+    def records(self) -> list[dict[str, Any]]:
+        if not self.cycles.exists():
+            return []
+        return [json.loads(line) for line in self.cycles.read_text().splitlines() if line.strip()]
+
+    def after_reset(self) -> list[dict[str, Any]]:
+        r = self.records()
+        marks = [i for i, x in enumerate(r) if x.get("event") == "reset"]
+        return [x for x in r[marks[-1]:] if "i" in x] if marks else []
+
+    def wait(self, cond: Any, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if cond():
+                return True
+            time.sleep(0.1)
+        return False
+
+    def close(self) -> dict[str, int]:
+        for p in self.procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGINT)
+        codes = {}
+        for name, p in self.procs.items():
+            try:
+                codes[name] = p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                codes[name] = p.wait()
+            assert not group_alive(p.pid)
+        self.procs.clear()
+        return codes
+
+
+@pytest.fixture
+def hosts(tmp_path: Path) -> Iterator[TwoHosts]:
+    h = TwoHosts(tmp_path)
+    try:
+        yield h
+    finally:
+        h.close()
+        subprocess.run([TWO_HOST, "down"], capture_output=True, timeout=30)
+
+
+def _run_loop(h: TwoHosts) -> None:
+    h.start("plant", "plant", exe("plant"), "--ros-args", "-p", "publish_rate_hz:=100.0")
+    h.start("plant", "probe", sys.executable, str(Path(__file__).with_name("netns_probe.py")), str(h.cycles))
+    h.start("ctrl", "controller", exe("controller"))
+
+
+def _steady_mean(h: TwoHosts, n: int, skip: int = 10, timeout: float = 60.0) -> float:
+    assert h.wait(lambda: sum(x["ref"] == 600.0 for x in h.after_reset()) >= n + skip, timeout), \
+        (h.records()[-5:], (h.tmp / "controller.log").read_text()[-500:])
+    driven = [x for x in h.after_reset() if x["ref"] == 600.0][skip:skip + n]
+    return sum(x["mean"] for x in driven) / len(driven)
+
+
+@needs_netns
+def test_over_the_link_tracks_and_the_watchdog_guards_a_cut(hosts: TwoHosts) -> None:
+    up = subprocess.run([TWO_HOST, "up"], capture_output=True, text=True, timeout=30)
+    assert up.returncode == 0, up.stderr
+    _run_loop(hosts)
+    # Over the link as on one host: the model alone gives 601.8 N*m from rest.
+    mean = _steady_mean(hosts, 20)
+    assert abs(mean - 600.0) <= 0.02 * 600.0, mean
+    n_before = len(hosts.records())
+    subprocess.run([TWO_HOST, "cut"], check=True, timeout=10)
+    # No command crosses: the plant releases both switches within its 3-period timeout.
+    assert hosts.wait(lambda: any(x.get("wd") for x in hosts.records()[n_before:]), 10.0), \
+        "the watchdog did not fire with the link cut"
+    cut = len(hosts.records())
+    time.sleep(1.0)
+    subprocess.run([TWO_HOST, "restore"], check=True, timeout=10)
+    assert hosts.wait(lambda: sum(x.get("ref") == 600.0 and not x.get("wd") for x in hosts.records()[cut:]) >= 10,
+                      30.0), "tracking did not resume after the link came back"
+    codes = hosts.close()
+    assert all(c == 0 for c in codes.values()), codes
+
+
+@needs_netem
+def test_with_5ms_delay_and_1_percent_loss_the_loop_still_tracks(hosts: TwoHosts) -> None:
+    up = subprocess.run([TWO_HOST, "up", "--delay", "5ms", "--loss", "1%"], capture_output=True, text=True,
+                        timeout=30)
+    assert up.returncode == 0, up.stderr
+    _run_loop(hosts)
+    # 5 ms each way is a tenth of a period: the command still lands before its
+    # boundary; a lost packet is resent (reliable QoS) well within the period.
+    mean = _steady_mean(hosts, 40)
+    assert abs(mean - 600.0) <= 0.03 * 600.0, mean
