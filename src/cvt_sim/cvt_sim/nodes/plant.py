@@ -183,6 +183,7 @@ class PlantNode(Node):
         self.sample_index = 0
         self.lateness = Lateness()
         self.published_samples = 0  # each on joint_states, spring_torque and state
+        self.backpressure_waits = 0  # lockstep: publishes retried while a reader caught up
         self.published_cycles = 0
         self.ready: Prepared | None = None  # realtime: the next sample, computed ahead of its deadline
         self.cond = threading.Condition(self.lock)
@@ -478,12 +479,33 @@ class PlantNode(Node):
     def publish_sample(self, s: Samples) -> None:
         joint, torque, state = self.sample_messages(self.plant, s)
         self._fill_counters(state)
-        self.pub_joint.publish(joint)
-        self.pub_torque.publish(torque)
-        self.pub_state.publish(state)
+        self.send(self.pub_joint, joint)
+        self.send(self.pub_torque, torque)
+        self.send(self.pub_state, state)
         self.published_samples += 1
         if self.pub_clock is not None:
-            self.pub_clock.publish(Clock(clock=state.header.stamp))
+            self.send(self.pub_clock, Clock(clock=state.header.stamp))
+
+    def send(self, pub: Any, msg: Any) -> None:
+        """Publish; in lockstep a keep-all queue that is full (a reader behind) is waited for.
+
+        The writer refuses a sample while its history holds as many unacknowledged
+        ones as it may: that is the back-pressure that keeps a lockstep recording
+        complete, so the sample is offered again until a reader has caught up.
+        """
+        while True:
+            try:
+                pub.publish(msg)
+                return
+            except RuntimeError:  # rclpy's RCLError: 'cannot publish data'
+                if self.clock_mode != "lockstep" or not self.running:
+                    raise
+                self.backpressure_waits += 1
+                self.lock.release()  # let commands and services in while waiting
+                try:
+                    time.sleep(0.002)
+                finally:
+                    self.lock.acquire()
 
     def sample_messages(self, p: Plant, s: Samples) -> tuple[JointState, Float64, PlantState]:
         """The three sample messages of the one-row ``s`` taken from plant ``p``."""
@@ -528,7 +550,7 @@ class PlantNode(Node):
         st.dropped_commands = self.faults.dropped
 
     def publish_cycle(self, r: PeriodReport) -> None:
-        self.pub_cycle.publish(self.cycle_message(r))
+        self.send(self.pub_cycle, self.cycle_message(r))
         self.published_cycles += 1
 
     def cycle_message(self, r: PeriodReport) -> CycleReport:
@@ -569,7 +591,7 @@ class PlantNode(Node):
         if not self.wait_acked(2.0):  # what is still queued reaches its readers before we go
             self.get_logger().warning("shutdown: some samples were not acknowledged by every reader within 2 s")
         self.get_logger().info(f"published {self.published_samples} samples and {self.published_cycles} "
-                               "period reports")
+                               f"period reports ({self.backpressure_waits} waits for a reader to catch up)")
         if self.clock_mode == "realtime":
             self.get_logger().info(f"timing: {self.lateness.summary()}; {self.overruns} overruns")
 
