@@ -31,6 +31,21 @@ def open_raw(ifname: str) -> socket.socket:
     return s
 
 
+def without_udp_checksum(frame: bytes) -> bytes:
+    """An unfragmented IPv4/UDP frame with its UDP checksum set to 0 ("none").
+
+    veth offloads the checksum: a frame read from a raw socket may carry only
+    the pseudo-header part, which the far side would reject. IPv4 allows UDP
+    without a checksum; fragments (checksummed in software) pass unchanged.
+    """
+    if len(frame) < 34 or frame[12:14] != b"\x08\x00" or frame[23] != 17:
+        return frame
+    if int.from_bytes(frame[20:22], "big") & 0x3FFF:  # MF or a fragment offset
+        return frame
+    udp = 14 + (frame[14] & 0x0F) * 4
+    return frame[:udp + 6] + b"\x00\x00" + frame[udp + 8:]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("a", help="first interface")
@@ -65,12 +80,15 @@ def main() -> int:
                     frame, addr = s.recvfrom(65536)
                 except (BlockingIOError, InterruptedError):
                     break
+                except OSError:
+                    time.sleep(0.01)  # the interface is down (a cut link, or being removed)
+                    break
                 if addr[2] == socket.PACKET_OUTGOING:
                     continue  # our own transmission, seen on the way out
                 if args.loss and rng.random() < args.loss:
                     dropped += 1
                     continue
-                heapq.heappush(queue, (time.monotonic() + args.delay, seq, peer[s], frame))
+                heapq.heappush(queue, (time.monotonic() + args.delay, seq, peer[s], without_udp_checksum(frame)))
                 seq += 1
         now = time.monotonic()
         while queue and queue[0][0] <= now:

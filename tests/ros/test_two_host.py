@@ -2,8 +2,10 @@
 
 ``launch_scripts/two_host`` builds the link; DDS runs over UDP on it. The
 plant (and a probe holding the setpoint) live in one namespace, the
-controller in the other. Skipped, with the reason, where the machine has
-no network namespaces (or, for delay and loss, no tc netem).
+controller in the other. Delay and loss come from tc netem, or, where the
+kernel has no sch_netem (as here), from launch_scripts/linkemu.py between
+the two. Skipped, with the reason, where the machine has no network
+namespaces.
 """
 
 from __future__ import annotations
@@ -36,9 +38,7 @@ def _check() -> int:
 
 
 CHECK = _check()
-needs_netns = pytest.mark.skipif(CHECK == 1, reason="no network namespaces here (needs root / CAP_NET_ADMIN)")
-needs_netem = pytest.mark.skipif(CHECK != 0, reason="tc netem is not available in this kernel (no sch_netem): "
-                                                    "delay and loss cannot be injected")
+needs_netns = pytest.mark.skipif(CHECK != 0, reason="no network namespaces here (needs root / CAP_NET_ADMIN)")
 
 
 class TwoHosts:
@@ -131,7 +131,7 @@ def test_over_the_link_tracks_and_the_watchdog_guards_a_cut(hosts: TwoHosts) -> 
     assert all(c == 0 for c in codes.values()), codes
 
 
-@needs_netem
+@needs_netns
 def test_with_5ms_delay_and_1_percent_loss_the_loop_still_tracks(hosts: TwoHosts) -> None:
     up = subprocess.run([TWO_HOST, "up", "--delay", "5ms", "--loss", "1%"], capture_output=True, text=True,
                         timeout=30)
