@@ -118,6 +118,21 @@ def seconds_from_stamp(stamp: Any) -> float:
     return float(stamp.sec) + float(stamp.nanosec) * 1e-9
 
 
+def _drain(executor: Any, progress: Callable[[], int], *, quiet: float = 0.3, limit: float = 10.0) -> None:
+    """Spin until ``progress()`` has not moved for ``quiet`` s (at most ``limit`` s).
+
+    Messages a reader has already acknowledged sit in its queue: a recorder
+    stopped without taking them would lose what its publishers consider sent.
+    """
+    end = time.monotonic() + limit
+    last, since = progress(), time.monotonic()
+    while time.monotonic() < end and time.monotonic() - since < quiet:
+        executor.spin_once(timeout_sec=0.05)
+        now = progress()
+        if now != last:
+            last, since = now, time.monotonic()
+
+
 def run_node(make: "Callable[[], Node]", name: str, args: list[str] | None = None) -> None:
     """``main`` of every node: init, spin until SIGINT/SIGTERM, stop, destroy, shut down.
 
@@ -154,6 +169,9 @@ def run_node(make: "Callable[[], Node]", name: str, args: list[str] | None = Non
         finished = getattr(node, "finished", None)  # a node that ends on its own (replay) sets this Event
         while rclpy.ok() and not stop_requested.is_set() and not (finished is not None and finished.is_set()):
             executor.spin_once(timeout_sec=0.1)  # returns often enough to see the flags
+        progress = getattr(node, "drain_progress", None)  # a recorder: take what already arrived
+        if callable(progress) and rclpy.ok():
+            _drain(executor, progress)
     except KeyboardInterrupt:
         pass
     except (ValueError, ParameterException) as exc:

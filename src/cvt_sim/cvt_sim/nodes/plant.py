@@ -588,8 +588,13 @@ class PlantNode(Node):
         with self.cond:
             self.cond.notify_all()
         self.thread.join(timeout=2.0)
-        if not self.wait_acked(2.0):  # what is still queued reaches its readers before we go
-            self.get_logger().warning("shutdown: some samples were not acknowledged by every reader within 2 s")
+        # What is still queued reaches its readers before we go. Acknowledgements come
+        # with DDS heartbeats (every few seconds): lockstep, whose keep-all queues may
+        # hold a reader's backlog, waits long enough for one.
+        limit = 8.0 if self.clock_mode == "lockstep" else 2.0
+        if not self.wait_acked(limit):
+            self.get_logger().warning(f"shutdown: some samples were not acknowledged by every reader within "
+                                      f"{limit:g} s")
         self.get_logger().info(f"published {self.published_samples} samples and {self.published_cycles} "
                                f"period reports ({self.backpressure_waits} waits for a reader to catch up)")
         if self.clock_mode == "realtime":

@@ -174,6 +174,10 @@ class RecorderNode(Node):
         self.stop()
         self.finished.set()
 
+    def drain_progress(self) -> int:
+        """Messages written so far: run_node spins until this stops moving before stop()."""
+        return self.bag.stats.message_count
+
     def stop(self) -> None:
         """Finish the bag: summary, metadata; print the counts."""
         if self.closed:
