@@ -286,7 +286,8 @@ def test_injected_faults_repeat_with_the_seed(nodes: Nodes, ros: None) -> None:
     a = {(s.header.stamp.sec, s.header.stamp.nanosec): key(s) for s in sa}
     b = {(s.header.stamp.sec, s.header.stamp.nanosec): key(s) for s in sb}
     common = set(a) & set(b)
-    assert len(common) >= 380 and all(a[k] == b[k] for k in common)
+    differ = sorted(k for k in common if a[k] != b[k])
+    assert len(common) >= 380 and not differ, (len(common), differ[:3], [(a[k], b[k]) for k in differ[:2]])
     # Encoder quantization: every published angle is a whole number of counts.
     step = 2 * math.pi / 4096
     angles = np.array([[s.flywheel_angle, s.spring_input_angle, s.output_angle] for s in sa])

@@ -61,7 +61,7 @@ class ControllerNode(Node):
         self.model = Plant(self.params)
         self.setpoint = 0.0
         self.sent_for: int = -1  # period index the last command was computed for
-        self.last_stamp = 0  # of the last state sample [ns]
+        self.epoch: int | None = None  # the plant's stamp at simulated time 0 [ns]
         self.current = PwmCommand(period=self.params.pwm_period)
         self.log = RateLimitedLog(self)
         self.pub = self.create_publisher(PwmCommandMsg, "/cvt/pwm_cmd", COMMAND_QOS)
@@ -110,14 +110,18 @@ class ControllerNode(Node):
     def on_state(self, msg: PlantState) -> None:
         k = int(msg.period_index)
         stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-        # A plant that was reset or restarted shows a period index (or, restarted in
-        # lockstep, a stamp) going back: it runs no command of ours now.
-        if k < self.sent_for or stamp < self.last_stamp:
-            self.get_logger().info(f"plant went back (period {self.sent_for} -> {k}, stamp {self.last_stamp} -> "
-                                   f"{stamp} ns): resynchronising")
+        # The plant's time origin: stamp less its simulated time. A reset or a
+        # restarted plant moves it (or sends the period index back): it runs no
+        # command of ours now.
+        epoch = stamp - round((k * self.params.pwm_period + float(msg.time_in_period)) * 1e9)
+        moved = self.epoch is not None and abs(epoch - self.epoch) > 0.5e9 * self.params.pwm_period
+        if k < self.sent_for or moved:
+            self.get_logger().info(f"plant restarted or reset (period {self.sent_for} -> {k}, time origin moved "
+                                   f"{0 if self.epoch is None else (epoch - self.epoch) / 1e9:+.3f} s): "
+                                   "resynchronising")
             self.sent_for = -1
             self.current = PwmCommand(period=self.params.pwm_period)
-        self.last_stamp = stamp
+        self.epoch = epoch
         if k <= self.sent_for or msg.time_in_period > 0.5 * self.current.period:
             return  # answer each period once, early in it
         period = self.params.pwm_period
