@@ -268,8 +268,11 @@ def _faulty_lockstep(nodes: Nodes, name: str) -> tuple[list[Any], list[Any]]:
                     "-p", "fault_drop_probability:=0.3", "-p", "fault_command_delay:=0.1", "-p", "fault_seed:=7")
         assert probe.spin_until(lambda: len(probe.cycles) >= 40 and len(probe.states) >= 400, 60.0), \
             nodes.log("plant")[-1000:]
+        probe.spin_until(lambda: False, 0.5)  # early samples a reader still matching asked again for
         nodes.close()
-        return list(probe.states[:400]), list(probe.cycles[:40])
+        # By stamp, not arrival: a resent early sample arrives after later ones.
+        by_stamp = lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)
+        return sorted(probe.states, key=by_stamp)[:400], sorted(probe.cycles, key=lambda c: c.period_index)[:40]
     finally:
         probe.close()
 

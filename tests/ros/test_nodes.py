@@ -173,8 +173,10 @@ def _lockstep_run(nodes: Nodes, name: str, periods: int) -> np.ndarray:
     assert ok, f"{len(probe.cycles)} periods: " + nodes.log("plant")[-800:] + nodes.log("controller")[-800:]
     codes = nodes.close()
     assert all(c == 0 for c in codes.values()), codes
+    # By stamp, not arrival: a sample resent to a reader that was still matching comes late.
+    states = sorted(probe.states, key=lambda s: (s.header.stamp.sec, s.header.stamp.nanosec))
     rows = [(s.header.stamp.sec, s.header.stamp.nanosec, s.mode, s.flywheel_speed, s.output_speed,
-             s.spring_torque, s.deflection) for s in probe.states[: periods * 5]]
+             s.spring_torque, s.deflection) for s in states[: periods * 5]]
     probe.close()
     return np.array(rows, dtype=float)
 
