@@ -74,6 +74,15 @@ def baseline_main() -> None:
         rclpy.try_shutdown()
 
 
+def private_ros_env() -> dict[str, str]:
+    """This process's environment with a private domain (unless set) and host-only discovery, applied."""
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 199)))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.update(env)
+    return env
+
+
 def cpu_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -229,10 +238,7 @@ def main() -> int:
 
     import rclpy
 
-    env = dict(os.environ)
-    env.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 199)))
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.update(env)
+    env = private_ros_env()
     logs = Path(tempfile.mkdtemp(prefix="cvt_bench_rt_"))
     rclpy.init()
     try:

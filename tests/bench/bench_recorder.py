@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import re
 import signal
 import sys
@@ -31,7 +30,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_realtime import cpu_seconds
+from bench_realtime import cpu_seconds, private_ros_env
 
 
 def record(duration: float, env: dict[str, str], tmp: Path) -> dict[str, Any]:
@@ -122,10 +121,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0, help="simulated (= wall) seconds recorded")
     args = ap.parse_args()
-    env = dict(os.environ)
-    env.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 199)))
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.update(env)
+    env = private_ros_env()
     tmp = Path(tempfile.mkdtemp(prefix="cvt_bench_rec_"))
     rec = record(args.duration, env, tmp)
     base = baseline(tmp / "bench", rec["sim_seconds"], tmp)

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import re
 import signal
 import sys
@@ -33,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_realtime import latest_state
+from bench_realtime import latest_state, private_ros_env
 
 RSS_TARGET_MB = 20.0
 
@@ -198,10 +197,7 @@ def main() -> int:
     args = ap.parse_args()
     import rclpy
 
-    env = dict(os.environ)
-    env.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 199)))
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.update(env)
+    env = private_ros_env()
     tmp = Path(tempfile.mkdtemp(prefix="cvt_soak_"))
     rclpy.init()
     try:
