@@ -83,6 +83,21 @@ def private_ros_env() -> dict[str, str]:
     return env
 
 
+def holding_monitor(node: Any, setpoint: float = 600.0) -> list[float]:
+    """Publish ``setpoint`` [N*m] every 50 ms from ``node``; returns [simulated end of the last period, s]."""
+    from std_msgs.msg import Float64
+
+    from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS
+    from cvt_sim_interfaces.msg import CycleReport
+
+    pub = node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
+    node.create_timer(0.05, lambda: pub.publish(Float64(data=setpoint)))
+    sim_end = [0.0]
+    node.create_subscription(CycleReport, "/cvt/cycle", lambda m: sim_end.__setitem__(0, m.period_start + m.period),
+                             STREAM_QOS)
+    return sim_end
+
+
 def cpu_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")

@@ -30,26 +30,19 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_realtime import cpu_seconds, private_ros_env
+from bench_realtime import cpu_seconds, holding_monitor, private_ros_env
 
 
 def record(duration: float, env: dict[str, str], tmp: Path) -> dict[str, Any]:
     import rclpy
     from rclpy.node import Node
-    from std_msgs.msg import Float64
 
     from cvt_sim.bag import bag_counts
     from cvt_sim.demo import node_command, start, stop
-    from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS
-    from cvt_sim_interfaces.msg import CycleReport
 
     rclpy.init()
     node = Node("bench_recorder_monitor")
-    setpoint = node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
-    node.create_timer(0.05, lambda: setpoint.publish(Float64(data=600.0)))
-    sim_end = [0.0]
-    node.create_subscription(CycleReport, "/cvt/cycle", lambda m: sim_end.__setitem__(0, m.period_start + m.period),
-                             STREAM_QOS)
+    sim_end = holding_monitor(node)
     rec = start([*node_command("recorder"), "--ros-args", "-p", f"bag_directory:={tmp}", "-p", "name:=bench"],
                 tmp / "recorder.log", env)
     ctl = start(node_command("controller"), tmp / "controller.log", env)

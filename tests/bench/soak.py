@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_realtime import latest_state, private_ros_env
+from bench_realtime import holding_monitor, latest_state, private_ros_env
 
 RSS_TARGET_MB = 20.0
 
@@ -63,19 +63,12 @@ def published(log: Path) -> tuple[int, int]:
 def lockstep_soak(sim_seconds: float, rate: float, warmup: float, env: dict[str, str], tmp: Path) -> dict[str, Any]:
     import rclpy
     from rclpy.node import Node
-    from std_msgs.msg import Float64
 
     from cvt_sim.bag import bag_counts
     from cvt_sim.demo import node_command, start, stop
-    from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS
-    from cvt_sim_interfaces.msg import CycleReport
 
     node = Node("soak_lockstep_monitor")
-    setpoint = node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
-    node.create_timer(0.05, lambda: setpoint.publish(Float64(data=600.0)))
-    sim_end = [0.0]
-    node.create_subscription(CycleReport, "/cvt/cycle", lambda m: sim_end.__setitem__(0, m.period_start + m.period),
-                             STREAM_QOS)
+    sim_end = holding_monitor(node)
     procs = {
         "recorder": start([*node_command("recorder"), "--ros-args", "-p", f"bag_directory:={tmp}",
                            "-p", "name:=soak"], tmp / "recorder.log", env),
@@ -130,14 +123,12 @@ def realtime_soak(seconds: float, warmup: float, env: dict[str, str], tmp: Path)
     import rclpy
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64
 
     from cvt_sim.demo import node_command, start, stop
-    from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS
+    from cvt_sim.nodes.common import STREAM_QOS
 
     node = Node("soak_realtime_monitor")
-    setpoint = node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
-    node.create_timer(0.05, lambda: setpoint.publish(Float64(data=600.0)))
+    holding_monitor(node)  # the setpoint; the period count is not needed here
     procs = {"controller": start(node_command("controller"), tmp / "rt_controller.log", env),
              "plant": start([*node_command("plant"), "--ros-args", "-p", "realtime_min_subscribers:=1"],
                             tmp / "rt_plant.log", env)}

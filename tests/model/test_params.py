@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import ROOT
 from cvt_sim.model import FIELDS, Parameters, load_config, save_config
+
+ROOT = Path(__file__).resolve().parents[2]  # not from conftest: tests/ros has one of its own
 
 CONFIG = ROOT / "src" / "cvt_sim" / "config" / "cvt_sim.yaml"
 

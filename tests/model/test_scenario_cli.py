@@ -13,8 +13,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import ROOT
 from cvt_sim.model import Actuator, load_scenario, parse_scenario
+
+ROOT = Path(__file__).resolve().parents[2]  # not from conftest: tests/ros has one of its own
 
 EXAMPLE = ROOT / "src" / "cvt_sim" / "scenarios" / "paper_first_periods.yaml"
 

@@ -44,6 +44,24 @@ def group_alive(pgid: int) -> bool:
     return True
 
 
+def stop_groups(procs: dict[str, subprocess.Popen[bytes]], timeout: float = 10.0) -> dict[str, int]:
+    """SIGINT to each process group, wait (SIGKILL after ``timeout``), check none is left; empties procs."""
+    codes = {}
+    for p in procs.values():
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGINT)
+    for name, p in procs.items():
+        try:
+            codes[name] = p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            codes[name] = p.wait()
+    for name, p in procs.items():
+        assert not group_alive(p.pid), f"{name}: a process of its group is still running"
+    procs.clear()
+    return codes
+
+
 class Nodes:
     """Starts executables; on close sends SIGINT to each group and checks exit codes."""
 
@@ -65,20 +83,7 @@ class Nodes:
         assert not group_alive(p.pid), f"{name}: a process of its group survived SIGKILL"
 
     def close(self) -> dict[str, int]:
-        codes = {}
-        for p in self.procs.values():
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGINT)
-        for name, p in self.procs.items():
-            try:
-                codes[name] = p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                codes[name] = p.wait()
-        for name, p in self.procs.items():
-            assert not group_alive(p.pid), f"{name}: a process of its group is still running"
-        self.procs.clear()
-        return codes
+        return stop_groups(self.procs)
 
     def log(self, name: str) -> str:
         return (self.tmp / f"{name}.log").read_text(errors="replace")

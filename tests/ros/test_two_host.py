@@ -11,8 +11,6 @@ namespaces.
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
 import time
@@ -24,7 +22,7 @@ import pytest
 
 pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
-from nodes_harness import exe, group_alive
+from nodes_harness import exe, stop_groups
 
 ROOT = Path(__file__).resolve().parents[2]
 TWO_HOST = str(ROOT / "launch_scripts" / "two_host")
@@ -71,19 +69,7 @@ class TwoHosts:
         return False
 
     def close(self) -> dict[str, int]:
-        for p in self.procs.values():
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGINT)
-        codes = {}
-        for name, p in self.procs.items():
-            try:
-                codes[name] = p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                codes[name] = p.wait()
-            assert not group_alive(p.pid)
-        self.procs.clear()
-        return codes
+        return stop_groups(self.procs, timeout=15.0)
 
 
 @pytest.fixture

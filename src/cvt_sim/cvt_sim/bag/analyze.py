@@ -37,6 +37,7 @@ class Run:
 
     cycles: list[Any] = field(default_factory=list)
     state_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    state_stamp_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # as recorded
     state_log: np.ndarray = field(default_factory=lambda: np.zeros(0))   # recorder receive time [s]
     state: dict[str, np.ndarray] = field(default_factory=dict)
     setpoint_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -73,6 +74,7 @@ def load_run(bag: str | Path) -> Run:
                 run.parameters = doc
     epoch = int(run.parameters.get("epoch_ns", stamps[0] if stamps else 0))
     st = np.array(stamps, dtype=np.int64)
+    run.state_stamp_ns = st
     run.state_t = (st - epoch) / 1e9
     run.state_log = np.array(logs, dtype=np.int64) / 1e9
     run.state = {k: np.array(v, dtype=float) for k, v in rows.items()}

@@ -18,8 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..model import Actuator, Parameters, Plant, PwmCommand
-from .analyze import load_run, stamp_ns
-from .reader import decoded_messages
+from .analyze import load_run
 
 COMPARED = ("flywheel_angle", "output_angle", "flywheel_speed", "output_speed", "spring_input_angle")
 
@@ -64,11 +63,9 @@ def resimulate(bag: str | Path) -> Comparison:
     if mode == "lockstep" and len(issued) >= len(commands) and issued[:len(commands)] != commands:
         raise ValueError(f"{bag}: the recorded /cvt/pwm_cmd stream differs from the commands the reports "
                          "say were applied")
-    # Recorded states by sample index.
-    recorded: dict[int, np.ndarray] = {}
-    for _, _, msg in decoded_messages(bag, {"/cvt/state"}):
-        k = round((stamp_ns(msg) - epoch) / sample_ns)
-        recorded[k] = np.array([getattr(msg, f) for f in COMPARED])
+    # Recorded states by sample index (load_run has read them already).
+    rows = np.column_stack([run.state[f] for f in COMPARED])
+    recorded = {round((int(ns) - epoch) / sample_ns): rows[i] for i, ns in enumerate(run.state_stamp_ns)}
     plant = Plant(params, PwmCommand(period=params.pwm_period))
     if mode == "lockstep":
         sim = _lockstep(plant, commands, n_periods, sample_ns)
