@@ -15,6 +15,7 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
         ("share/" + PACKAGE + "/config", glob("config/*.yaml")),
         ("share/" + PACKAGE + "/launch", glob("launch/*.launch.py")),
+        ("share/" + PACKAGE + "/scenarios", glob("scenarios/*")),
     ],
     package_data={PACKAGE: ["py.typed", "data/*"]},
     install_requires=["setuptools"],

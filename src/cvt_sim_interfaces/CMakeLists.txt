@@ -10,6 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PwmCommand.msg"
   "msg/PlantState.msg"
   "msg/CycleReport.msg"
+  "msg/TorquePreview.msg"
   DEPENDENCIES builtin_interfaces std_msgs
 )
 

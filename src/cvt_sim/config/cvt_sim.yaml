@@ -18,3 +18,12 @@
     initial_flywheel_angle: 0.0    # theta1(0) [rad]
     initial_output_angle: 0.0      # theta3(0) [rad]
     initial_spring_input_angle: 0.0  # theta2(0) [rad]
+    # Road load on the output (off: the paper holds Tout constant). The car is
+    # the paper's: I3 = m r^2 = 1500 * 0.375^2; config/road_load.yaml turns it on.
+    vehicle_mass: 1500.0           # [kg]
+    wheel_radius: 0.375            # [m] (0.75 m tyres)
+    rolling_resistance: 0.0        # Crr [-]
+    drag_area: 0.0                 # Cd * A [m^2]
+    air_density: 1.2               # [kg/m^3]
+    road_grade_percent: 0.0        # [%], > 0 uphill
+    flywheel_rated_speed: 2100.0   # full state of charge [rad/s] (the paper's omega1(0))

@@ -10,6 +10,7 @@ uint8 MODE_STALLED=5    # clutch on with the flywheel at rest against the ratche
 std_msgs/Header header          # stamp: the exact simulated time of this sample
 uint8 mode                      # one of MODE_*
 uint64 period_index             # PWM period this sample lies in (0 = first)
+float64 period_start            # simulated time that period started [s] (periods may differ in length)
 float64 time_in_period          # time since that period started [s]
 float64 flywheel_angle          # theta1 [rad]
 float64 spring_input_angle      # theta2 [rad]
@@ -22,6 +23,8 @@ float64 spring_torque           # y = k * delta [N*m]
 float64 damper_torque           # b * (omega2 - omega3) [N*m]
 float64 load_torque             # Tout on the output [N*m]
 float64 input_torque            # Tin on the flywheel [N*m]
+float64 vehicle_speed           # road speed wheel_radius * omega3 [m/s]
+float64 flywheel_state_of_charge  # flywheel energy / its energy at flywheel_rated_speed [-]
 float64 flywheel_energy         # 1/2 I1 omega1^2 [J]
 float64 output_energy           # 1/2 I3 omega3^2 [J]
 float64 spring_energy           # 1/2 k delta^2 [J]

@@ -8,6 +8,7 @@ Usable from a notebook::
     res.periods[0].tracking_error                     # ~6.15, the paper's Table 2
 """
 
+from . import roadload
 from .commands import PwmCommand
 from .control import optimal_on_time, threshold_on_time
 from .energy import EnergyLedger, StoredEnergy, stored_energy
@@ -15,9 +16,14 @@ from .modes import MODE_DYNAMICS, Actuator, Dynamics, Mode, paper_matrices, syst
 from .params import FIELDS, FieldSpec, Parameters, load_config, save_config
 from .plant import AdvanceResult, ModeChange, PeriodReport, Plant, Samples, sample_grid
 from .propagator import ModePropagator
+from .roadload import RoadLoad
 from .scenario import Scenario, load_scenario, parse_scenario
+from .strategy import ControllerSettings, PeriodMode, PwmController, Strategy
+from .switching import ActuatorLimits, AdaptivePeriod
 
 __all__ = [
+    "ActuatorLimits", "AdaptivePeriod", "ControllerSettings", "PeriodMode", "PwmController", "RoadLoad",
+    "Strategy", "roadload",
     "FIELDS", "MODE_DYNAMICS", "Actuator", "AdvanceResult", "Dynamics", "EnergyLedger", "FieldSpec",
     "Mode", "ModeChange", "ModePropagator", "Parameters", "PeriodReport", "Plant", "PwmCommand",
     "Samples", "Scenario", "StoredEnergy", "load_config", "load_scenario", "optimal_on_time",

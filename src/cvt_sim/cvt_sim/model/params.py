@@ -87,6 +87,15 @@ FIELDS: tuple[FieldSpec, ...] = (
     FieldSpec("initial_flywheel_angle", "rad", "theta1(0)"),
     FieldSpec("initial_output_angle", "rad", "theta3(0)"),
     FieldSpec("initial_spring_input_angle", "rad", "theta2(0)"),
+    # Road load (cvt_sim.model.roadload): off while all three coefficients are 0.
+    _positive("vehicle_mass", "kg", "road load: vehicle mass for rolling resistance and grade"),
+    _positive("wheel_radius", "m", "road load: rolling radius (output speed to road speed)"),
+    FieldSpec("rolling_resistance", "-", "road load: rolling resistance coefficient Crr", low=0.0, high=1.0),
+    _nonnegative("drag_area", "m^2", "road load: drag coefficient times frontal area, Cd*A"),
+    _nonnegative("air_density", "kg/m^3", "road load: air density"),
+    FieldSpec("road_grade_percent", "%", "road load: grade, rise per 100 of run (> 0 uphill)",
+              low=-100.0, high=100.0),
+    _positive("flywheel_rated_speed", "rad/s", "flywheel speed at full state of charge"),
 )
 FIELD_BY_NAME: dict[str, FieldSpec] = {f.name: f for f in FIELDS}
 
@@ -134,6 +143,13 @@ class Parameters:
     initial_flywheel_angle: float = _DEFAULTS["initial_flywheel_angle"]
     initial_output_angle: float = _DEFAULTS["initial_output_angle"]
     initial_spring_input_angle: float = _DEFAULTS["initial_spring_input_angle"]
+    vehicle_mass: float = _DEFAULTS["vehicle_mass"]
+    wheel_radius: float = _DEFAULTS["wheel_radius"]
+    rolling_resistance: float = _DEFAULTS["rolling_resistance"]
+    drag_area: float = _DEFAULTS["drag_area"]
+    air_density: float = _DEFAULTS["air_density"]
+    road_grade_percent: float = _DEFAULTS["road_grade_percent"]
+    flywheel_rated_speed: float = _DEFAULTS["flywheel_rated_speed"]
 
     def __post_init__(self) -> None:
         for spec in FIELDS:
@@ -149,6 +165,11 @@ class Parameters:
     def output_natural_frequency(self) -> float:
         """sqrt(k / I3) [rad/s]: the output oscillator while the ratchet holds."""
         return math.sqrt(self.spring_rate / self.output_inertia)
+
+    @property
+    def road_load_active(self) -> bool:
+        """True when any road-load term can be nonzero (the load then varies with speed)."""
+        return self.rolling_resistance > 0.0 or self.drag_area > 0.0 or self.road_grade_percent != 0.0
 
     def replace(self, **changes: Any) -> "Parameters":
         unknown = set(changes) - set(FIELD_BY_NAME)

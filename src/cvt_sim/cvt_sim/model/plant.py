@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.optimize import brentq
 
-from . import speculative
+from . import roadload, speculative
 from .commands import PwmCommand
 from .energy import EnergyLedger, StoredEnergy, stored_energy
 from .modes import (
@@ -66,6 +66,12 @@ MAX_EVENTS_AT_ONE_INSTANT = 64
 # than double precision resolves), the mode is held this long [s] before the
 # next test: the switching resolution of the model.
 MIN_DWELL = 1e-9
+# A one-way device that keeps flip-flopping (flywheel and output turning
+# together through the over-running clutch at ~1e-9 rad/s, a sliding mode)
+# would take 1 ns per step forever: each further flip-flop in a row doubles
+# the hold, up to this [s]. Both modes then move the machine alike to within
+# the hold times its (tiny) relative acceleration.
+MAX_CHATTER_DWELL = 1e-3
 
 
 class ModeChange(NamedTuple):
@@ -311,7 +317,7 @@ class Plant:
             p.initial_output_speed, p.initial_spring_input_angle,
         ], dtype=float)
         self.input_torque = p.input_torque
-        self.load_torque = p.load_torque
+        self.load_torque = roadload.load_torque(p, float(self.state[W3]))
         self.command = command if command is not None else PwmCommand(period=p.pwm_period)
         self.pending: PwmCommand | None = None
         self.period_index = 0
@@ -322,6 +328,7 @@ class Plant:
         self._periods: list[PeriodReport] = []
         self.mode = self._resolve_mode(self._actuator_on())
         self._events_at_instant = 0
+        self._chatter = 0  # flip-flops in a row (see MAX_CHATTER_DWELL)
 
     def clone(self) -> "Plant":
         """An independent copy sharing the (immutable) mode tables: a predictor."""
@@ -467,7 +474,9 @@ class Plant:
         skip = 0
         while i < len(commands):
             self._apply_now(commands[i])
-            n = speculative.eligible(commands, i, block) if self.pending is None and skip == 0 else 0
+            # Speculation assumes one load for the whole block: not with a road load.
+            fast = self.pending is None and skip == 0 and not self.params.road_load_active
+            n = speculative.eligible(commands, i, block) if fast else 0
             if n > 1:
                 done, cursor = speculative.run_block(self, commands[i:i + n], ts, cursor, sink,
                                                      grid_step=grid_step)
@@ -590,6 +599,9 @@ class Plant:
         if self.pending is not None:
             self.command = self.pending
             self.pending = None
+        if self.params.road_load_active:
+            # The road load is held over each period, updated at its boundary (roadload).
+            self.load_torque = roadload.load_torque(self.params, float(self.state[W3]))
         self._acc = _PeriodAccumulator(self.time, now)
         self._set_mode(self._resolve_mode(self._actuator_on()), "period")
 
@@ -634,7 +646,9 @@ class Plant:
         tau_end, event = tau, None
         dwell = self._events_at_instant >= 2  # a flip-flop at this instant: hold for MIN_DWELL
         if dwell and not no_events and tau > MIN_DWELL:
-            return self._propagate(off0 + MIN_DWELL, ts, cursor, out, no_events=True)
+            hold = min(MIN_DWELL * 2.0 ** min(self._chatter, 40), MAX_CHATTER_DWELL, tau)
+            self._chatter += 1
+            return self._propagate(off0 + hold, ts, cursor, out, no_events=True)
         if tables.events and not no_events:
             # Rounding scale of each output at the start: sum of |terms| of c . z.
             scale = tables.abs_full_t @ np.abs(z)
@@ -693,6 +707,8 @@ class Plant:
             self.state[W1] = 0.0  # held at rest exactly (the basis sum rounds)
         if event is None:
             self._events_at_instant = 0
+            if not no_events:
+                self._chatter = 0  # a piece with room for an event and none: not sliding
         else:
             self._events_at_instant = self._events_at_instant + 1 if tau_end < 1e-12 else 0
             if self._events_at_instant > MAX_EVENTS_AT_ONE_INSTANT:

@@ -2,23 +2,32 @@
 
 Subscribes ``/cvt/torque_setpoint`` (std_msgs/Float64, N*m: positive drives
 through the clutch, negative brakes regeneratively through the brake, zero
-releases both) and ``/cvt/state``. On the first sample of each period it
-predicts, with the exact model and the measured state, the state at the
-next period boundary and sends the command for that period:
+releases both), ``/cvt/torque_preview`` (TorquePreview: the reference
+ahead, for ``predictive``) and ``/cvt/state``. On the first sample of each
+period it predicts, with the exact model and the measured state, the state
+at the next period boundary and sends the command for that period, chosen
+by ``strategy`` (cvt_sim.model.strategy):
 
 - ``threshold``: the paper's rule, on until the spring torque exceeds the
   reference by ``threshold_margin`` (1 %), the switch instant predicted
   (a 0.3 ms pulse falls between samples);
 - ``optimal``: the paper's Optimization I, the on-time minimising the
-  predicted integral of (y - T)^2 over the period.
+  predicted integral of (y - T)^2 over the period;
+- ``predictive``: the on-times over ``horizon`` periods minimising the
+  predicted error against the previewed reference (the setpoint held where
+  no preview covers the horizon).
 
-A setpoint that is not finite or beyond the spring's capacity
-(``max_spring_torque``) is refused with a logged reason; the last valid one
-is kept.
+Every on-time obeys ``min_dwell`` and ``max_duty``. ``period_mode``:
+``fixed`` (``pwm_period``), ``adaptive`` (from output speed and torque,
+in [``min_pwm_period``, ``max_pwm_period``]) or ``auto`` (adaptive for
+``predictive`` only). A setpoint that is not finite or beyond the spring's
+capacity (``max_spring_torque``) is refused with a logged reason; the last
+valid one is kept.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from typing import Any
 
@@ -28,10 +37,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
 
-from cvt_sim_interfaces.msg import PlantState
+from cvt_sim_interfaces.msg import PlantState, TorquePreview
 from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
-from ..model import Actuator, Plant, PwmCommand, optimal_on_time, threshold_on_time
+from ..model import Plant, PwmCommand
+from ..model.predictive import PredictiveSettings
+from ..model.strategy import ControllerSettings, PeriodMode, PwmController, Reference, Strategy, parse_enum
+from ..model.switching import ActuatorLimits, AdaptivePeriod
 from .common import (
     COMMAND_QOS,
     LATEST_QOS,
@@ -45,7 +57,19 @@ from .common import (
     validate_changes,
 )
 
-STRATEGIES = ("threshold", "optimal")
+STRATEGIES = tuple(str(m.value) for m in Strategy)
+PERIOD_MODES = tuple(str(m.value) for m in PeriodMode)
+# Switching and search settings: name -> (default, description); all read-only.
+TUNING: dict[str, tuple[Any, str]] = {
+    "period_mode": ("auto", f"PWM period: one of {', '.join(PERIOD_MODES)} (auto: adaptive for predictive)"),
+    "min_pwm_period": (0.01, "adaptive period: shortest [s], >= period_step and >= the plant's sample interval"),
+    "max_pwm_period": (0.05, "adaptive period: longest [s], <= 10"),
+    "period_step": (0.001, "adaptive period: whole multiples of this [s] (the plant's sample interval)"),
+    "ripple_fraction": (0.05, "adaptive period: aimed droop of the torque per period, fraction of |T|, (0, 1]"),
+    "min_dwell": (5e-5, "shortest clutch or brake on and off interval [s], [0, 1]"),
+    "max_duty": (1.0, "longest on-time, fraction of the period, (0, 1]"),
+    "horizon": (2, "predictive: periods optimised together, [1, 20]"),
+}
 
 
 class ControllerNode(Node):
@@ -56,9 +80,15 @@ class ControllerNode(Node):
             description=f"on-time rule: one of {', '.join(STRATEGIES)}"))
         self.declare_parameter("threshold_margin", 0.01, ParameterDescriptor(
             description="threshold rule: switch off at (1 + margin) * |T| [-], in [0, 1]"))
+        for name, (default, text) in TUNING.items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=text, read_only=True))
         self.strategy = self._check_strategy(str(self.get_parameter("strategy").value))
         self.margin = float(self.get_parameter("threshold_margin").value)
+        self.ctrl = PwmController(self._settings())
         self.model = Plant(self.params)
+        self.preview: tuple[float, float, list[float]] | None = None  # (first point [s sim], interval, torques)
+        self.solves = 0
+        self.previewed = 0  # solves that had a preview covering their horizon
         self.setpoint = 0.0
         self.sent_for: int = -1  # period index the last command was computed for
         self.epoch: int | None = None  # the plant's stamp at simulated time 0 [ns]
@@ -69,15 +99,34 @@ class ControllerNode(Node):
         # only the latest setpoint kept: a flood of setpoints never delays a command.
         self.create_subscription(PlantState, "/cvt/state", self.on_state, STREAM_QOS)
         self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
+        self.create_subscription(TorquePreview, "/cvt/torque_preview", self.on_preview, LATEST_QOS)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         check_unknown_overrides(self)
-        self.get_logger().info(f"controller: {self.strategy} strategy, period {self.params.pwm_period:g} s")
+        s = self.ctrl.settings
+        period = (f"adaptive period [{s.adaptive.min_period:g}, {s.adaptive.max_period:g}] s" if s.adapts
+                  else f"period {self.params.pwm_period:g} s")
+        self.get_logger().info(f"controller: {self.strategy} strategy, {period}, min dwell {s.limits.min_dwell:g} s")
 
     @staticmethod
     def _check_strategy(name: str) -> str:
         if name not in STRATEGIES:
             raise ValueError(f"strategy = {name!r} is not allowed: one of {', '.join(STRATEGIES)}")
         return name
+
+    def _settings(self) -> ControllerSettings:
+        """The core's settings from the parameters; a bad value exits naming the field and range."""
+        g = lambda n: self.get_parameter(n).value
+        horizon = g("horizon")
+        if not (isinstance(horizon, int) and 1 <= horizon <= 20):
+            raise ValueError(f"horizon = {horizon!r} is out of range: allowed integers [1, 20] [periods]")
+        return ControllerSettings(
+            strategy=Strategy(self.strategy),
+            period_mode=PeriodMode(parse_enum(PeriodMode, "period_mode", str(g("period_mode"))).value),
+            threshold_margin=self.margin,
+            limits=ActuatorLimits(min_dwell=float(g("min_dwell")), max_duty=float(g("max_duty"))),
+            adaptive=AdaptivePeriod(min_period=float(g("min_pwm_period")), max_period=float(g("max_pwm_period")),
+                                    step=float(g("period_step")), ripple_fraction=float(g("ripple_fraction"))),
+            predictive=PredictiveSettings(horizon=horizon))
 
     def on_set_parameters(self, params: list[Parameter]) -> Any:
         for p in params:
@@ -91,8 +140,11 @@ class ControllerNode(Node):
         for p in params:
             if p.name == "strategy":
                 self.strategy = str(p.value)
+                self.ctrl.settings.strategy = Strategy(self.strategy)
+                self.ctrl.reset()
             elif p.name == "threshold_margin":
                 self.margin = float(p.value)
+                self.ctrl.settings.threshold_margin = self.margin
         if new != self.params:
             self.params = new
             self.model = Plant(new)
@@ -107,24 +159,56 @@ class ControllerNode(Node):
             return
         self.setpoint = float(value)
 
+    def on_preview(self, msg: TorquePreview) -> None:
+        cap = self.params.max_spring_torque
+        values = list(msg.torque)
+        if not (math.isfinite(msg.interval) and msg.interval > 0.0) or not values \
+                or not all(math.isfinite(v) and abs(v) <= cap for v in values):
+            self.log.warn("preview", f"torque preview refused: interval must be > 0 [s] and every torque finite "
+                          f"in [-{cap:g}, {cap:g}] N*m (max_spring_torque), got interval {msg.interval!r}, "
+                          f"{len(values)} points")
+            return
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        self.preview = (stamp, float(msg.interval), values)
+
+    def reference(self, t_next: float, horizon: float) -> Reference:
+        """The reference from the next boundary (simulated time t_next [s]) on: the preview where it
+        covers [t_next, t_next + horizon], else the setpoint held."""
+        held = self.setpoint
+        if self.strategy != Strategy.PREDICTIVE.value or self.preview is None or self.epoch is None:
+            return lambda tau: held
+        stamp, dt, values = self.preview
+        t0 = (stamp - self.epoch) / 1e9  # the preview's first point in simulated time
+        if t0 > t_next + 1e-9 or t0 + dt * (len(values) - 1) < t_next + horizon - 1e-9:
+            return lambda tau: held
+        self.previewed += 1
+        times = [t0 + i * dt for i in range(len(values))]
+
+        def ref(tau: float) -> float:
+            t = t_next + tau
+            i = min(max(bisect.bisect_right(times, t) - 1, 0), len(values) - 2)
+            w = min(max((t - times[i]) / dt, 0.0), 1.0)
+            return values[i] + w * (values[i + 1] - values[i])
+        return ref
+
     def on_state(self, msg: PlantState) -> None:
         k = int(msg.period_index)
         stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
         # The plant's time origin: stamp less its simulated time. A reset or a
         # restarted plant moves it (or sends the period index back): it runs no
         # command of ours now.
-        epoch = stamp - round((k * self.params.pwm_period + float(msg.time_in_period)) * 1e9)
-        moved = self.epoch is not None and abs(epoch - self.epoch) > 0.5e9 * self.params.pwm_period
+        epoch = stamp - round((float(msg.period_start) + float(msg.time_in_period)) * 1e9)
+        moved = self.epoch is not None and abs(epoch - self.epoch) > 0.5e9 * self.current.period
         if k < self.sent_for or moved:
             self.get_logger().info(f"plant restarted or reset (period {self.sent_for} -> {k}, time origin moved "
                                    f"{0 if self.epoch is None else (epoch - self.epoch) / 1e9:+.3f} s): "
                                    "resynchronising")
             self.sent_for = -1
             self.current = PwmCommand(period=self.params.pwm_period)
+            self.ctrl.reset()
         self.epoch = epoch
         if k <= self.sent_for or msg.time_in_period > 0.5 * self.current.period:
             return  # answer each period once, early in it
-        period = self.params.pwm_period
         x = np.array([msg.flywheel_angle, msg.output_angle, msg.flywheel_speed, msg.output_speed,
                       msg.spring_input_angle])
         model = self.model
@@ -136,7 +220,17 @@ class ControllerNode(Node):
         # the period there, so the model then stands at that period's start.)
         model.advance_to(model.period_end)
         self.sent_for = k
-        cmd = self.decide(model, period)
+        s = self.ctrl.settings
+        horizon = s.adaptive.max_period * (s.predictive.horizon if self.strategy == "predictive" else 1)
+        cmd = self.ctrl.decide(model, self.reference(float(msg.period_start) + self.current.period, horizon),
+                               self.params.pwm_period)
+        self.solves += 1
+        # Real time: the command must arrive before the boundary it is for.
+        left = self.current.period - float(msg.time_in_period)
+        if self.ctrl.last_solve_time > 0.5 * left:
+            self.log.warn("slow_solve", f"{self.strategy}: a solve took {self.ctrl.last_solve_time * 1e3:.1f} ms of "
+                          f"the {left * 1e3:.1f} ms left in the period (worst so far "
+                          f"{self.ctrl.worst_solve_time * 1e3:.1f} ms); raise min_pwm_period or lower horizon")
         self.current = cmd
         out = PwmCommandMsg()
         out.header.stamp = self.get_clock().now().to_msg()
@@ -146,16 +240,8 @@ class ControllerNode(Node):
         out.torque_reference = cmd.torque_reference
         self.pub.publish(out)
 
-    def decide(self, model: Plant, period: float) -> PwmCommand:
-        ref = self.setpoint
-        if ref == 0.0:
-            return PwmCommand(Actuator.NONE, 0.0, period, 0.0)
-        actuator = Actuator.CLUTCH if ref > 0 else Actuator.BRAKE
-        if self.strategy == "optimal":
-            on, _ = optimal_on_time(model, ref, period=period, actuator=actuator, grid=24)
-        else:
-            on = threshold_on_time(model, ref, margin=self.margin, period=period, actuator=actuator)
-        return PwmCommand(actuator, min(max(on, 0.0), period), period, ref)
+    def stop(self) -> None:
+        self.get_logger().info(f"{self.solves} commands ({self.previewed} with a preview); worst solve {self.ctrl.worst_solve_time * 1e3:.2f} ms")
 
 
 def main(args: list[str] | None = None) -> None:

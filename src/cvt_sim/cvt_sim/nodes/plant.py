@@ -48,7 +48,7 @@ from std_srvs.srv import Trigger
 from cvt_sim_interfaces.msg import CycleReport, PlantState
 from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
-from ..model import Actuator, Plant, PwmCommand
+from ..model import Actuator, Plant, PwmCommand, roadload
 from ..model.faults import CommandGate, Faults, FaultSettings
 from ..model.plant import PeriodReport, Samples
 from .common import (
@@ -224,6 +224,13 @@ class PlantNode(Node):
             field = str(exc).split(" ", 1)[0]  # one rate-limited line per field
             self.log.warn(f"bad_command:{field}", f"PWM command refused: {exc}")
             return
+        if self.clock_mode == "lockstep" and cmd.period_ns < self.sample_ns:
+            # Every period must hold a sample: the controller answers each period's first.
+            with self.lock:
+                self.refused_commands += 1
+            self.log.warn("bad_command:period", f"PWM command refused: period = {cmd.period!r} is out of range: "
+                          f"allowed [{self.sample_ns / 1e9!r}, 10] [s] in lockstep (at least one sample interval)")
+            return
         stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
         with self.cond:
             issued = (stamp - self.epoch_ns) / 1e9 if stamp else 0.0  # simulated time it was computed at
@@ -275,7 +282,8 @@ class PlantNode(Node):
             if new != self.plant.params:
                 self.ready = None  # computed with the old parameters
                 self.plant.set_parameters(new)
-                self.plant.set_torques(load_torque=new.load_torque, input_torque=new.input_torque)
+                self.plant.set_torques(load_torque=roadload.load_torque(new, float(self.plant.state[3])),
+                                       input_torque=new.input_torque)
                 self.params = new
             self.publish_parameters()
         return accepted()
@@ -527,6 +535,7 @@ class PlantNode(Node):
         st.header.stamp = stamp
         st.mode = int(s.mode[0])
         st.period_index = p.period_index
+        st.period_start = p.period_start
         st.time_in_period = p.offset
         st.flywheel_angle, st.output_angle = th1, th3
         st.flywheel_speed, st.output_speed = w1, w3
@@ -535,6 +544,8 @@ class PlantNode(Node):
         st.deflection = th2 - th3
         st.spring_torque, st.damper_torque = y, damper
         st.load_torque, st.input_torque = p.load_torque, p.input_torque
+        st.vehicle_speed = p.params.wheel_radius * float(x[3])
+        st.flywheel_state_of_charge = roadload.state_of_charge(p.params, float(x[2]))
         e = p.stored()
         st.flywheel_energy, st.output_energy, st.spring_energy = e.flywheel, e.output, e.spring
         st.input_work, st.load_work, st.dissipated = p.ledger.input_work, p.ledger.load_work, p.ledger.dissipated

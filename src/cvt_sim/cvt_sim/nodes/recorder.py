@@ -65,6 +65,7 @@ KNOWN_TOPICS = {
     "/cvt/cycle": ("cvt_sim_interfaces/msg/CycleReport", False),
     "/cvt/pwm_cmd": ("cvt_sim_interfaces/msg/PwmCommand", False),
     "/cvt/torque_setpoint": ("std_msgs/msg/Float64", False),
+    "/cvt/torque_preview": ("cvt_sim_interfaces/msg/TorquePreview", False),
     "/cvt/parameters": ("std_msgs/msg/String", True),
     "/clock": ("rosgraph_msgs/msg/Clock", False),
 }

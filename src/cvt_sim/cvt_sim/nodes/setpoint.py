@@ -3,9 +3,16 @@
 ``profile``: ``constant`` (``value``), ``steps`` (``times`` [s] and ``values``:
 each value holds from its time on), ``ramp`` (from ``value`` at ``rate`` N*m/s,
 clamped to ``limit``), ``sine`` (``offset`` + ``amplitude`` sin(2 pi
-``frequency`` t)), or ``table`` (``file``: YAML {t: [...], torque: [...]} or a
-CSV with columns t,torque; linear between points, held after the last).
-Time is the node's clock from its start (simulated time with use_sim_time).
+``frequency`` t)), ``table`` (``file``: YAML {t: [...], torque: [...]} or a
+CSV with columns t,torque; linear between points, held after the last), or
+``drive_cycle`` (``file``: a speed trace, CSV t [s], speed [m/s]; the torque
+the car of the model parameters needs to follow it, road load included:
+cvt_sim.model.drivecycle). Time is the node's clock from its start
+(simulated time with use_sim_time).
+
+With ``preview_horizon`` > 0 it also publishes ``/cvt/torque_preview``
+(TorquePreview): the profile from now on at ``preview_interval``, which
+the ``predictive`` controller aims at.
 """
 
 from __future__ import annotations
@@ -16,15 +23,21 @@ import itertools
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
-from .common import COMMAND_QOS, run_node
+from cvt_sim_interfaces.msg import TorquePreview
 
-PROFILES = ("constant", "steps", "ramp", "sine", "table")
+from .common import COMMAND_QOS, LATEST_QOS, declare_model_parameters, run_node, stamp_from_ns
+
+if TYPE_CHECKING:
+    from ..model import Parameters
+
+PROFILES = ("constant", "steps", "ramp", "sine", "table", "drive_cycle")
 Profile = Callable[[float], float]
 
 
@@ -51,7 +64,7 @@ def load_table(path: str) -> tuple[list[float], list[float]]:
 def make_profile(kind: str, *, value: float = 0.0, times: list[float] | None = None,
                  values: list[float] | None = None, rate: float = 0.0, limit: float = math.inf,
                  offset: float = 0.0, amplitude: float = 0.0, frequency: float = 0.0,
-                 file: str = "") -> Profile:
+                 file: str = "", params: "Parameters | None" = None) -> Profile:
     """The setpoint [N*m] as a function of time [s] since start."""
     if kind == "constant":
         return lambda t: value
@@ -77,12 +90,18 @@ def make_profile(kind: str, *, value: float = 0.0, times: list[float] | None = N
             w = (t - ts[i]) / (ts[i + 1] - ts[i])
             return vs[i] + w * (vs[i + 1] - vs[i])
         return table
+    if kind == "drive_cycle":
+        from ..model import Parameters
+        from ..model.drivecycle import load_speed_trace, torque_demand
+
+        return torque_demand(load_speed_trace(file), params or Parameters()).at
     raise ValueError(f"profile = {kind!r} is not allowed: one of {', '.join(PROFILES)}")
 
 
 class SetpointNode(Node):
     def __init__(self) -> None:
         super().__init__("setpoint")
+        params = declare_model_parameters(self)  # the car, for drive_cycle
         d = self.declare_parameter
         d("profile", "constant", ParameterDescriptor(description=f"one of {', '.join(PROFILES)}"))
         d("value", 600.0, ParameterDescriptor(description="constant value / ramp start / before the first step [N*m]"))
@@ -93,7 +112,10 @@ class SetpointNode(Node):
         d("offset", 0.0, ParameterDescriptor(description="sine offset [N*m]"))
         d("amplitude", 0.0, ParameterDescriptor(description="sine amplitude [N*m]"))
         d("frequency", 0.0, ParameterDescriptor(description="sine frequency [Hz]"))
-        d("file", "", ParameterDescriptor(description="table: YAML or CSV file of t [s], torque [N*m]"))
+        d("file", "", ParameterDescriptor(description="table: YAML or CSV file of t [s], torque [N*m]; "
+                                                    "drive_cycle: CSV of t [s], speed [m/s]"))
+        d("preview_horizon", 0.5, ParameterDescriptor(description="torque_preview: how far ahead [s], [0, 10]; 0 = off"))
+        d("preview_interval", 0.005, ParameterDescriptor(description="torque_preview: point spacing [s], (0, 1]"))
         d("publish_rate_hz", 20.0, ParameterDescriptor(description="publication rate [Hz], (0, 1000]"))
         d("start_with_plant", True, ParameterDescriptor(
             description="start the profile at the plant's first sample (its stamp), else at this node's start"))
@@ -102,7 +124,15 @@ class SetpointNode(Node):
             str(g("profile")), value=float(g("value")), times=[float(v) for v in g("times")],
             values=[float(v) for v in g("values")], rate=float(g("rate")), limit=float(g("limit")),
             offset=float(g("offset")), amplitude=float(g("amplitude")), frequency=float(g("frequency")),
-            file=str(g("file")))
+            file=str(g("file")), params=params)
+        self.preview_horizon = float(g("preview_horizon"))
+        self.preview_interval = float(g("preview_interval"))
+        if not 0.0 <= self.preview_horizon <= 10.0:
+            raise ValueError(f"preview_horizon = {self.preview_horizon!r} is out of range: allowed [0, 10] [s]")
+        if not 0.0 < self.preview_interval <= 1.0:
+            raise ValueError(f"preview_interval = {self.preview_interval!r} is out of range: allowed (0, 1] [s]")
+        self.pub_preview = self.create_publisher(TorquePreview, "/cvt/torque_preview", LATEST_QOS) \
+            if self.preview_horizon > 0 else None
         rate = float(g("publish_rate_hz"))
         if not 0.0 < rate <= 1000.0:
             raise ValueError(f"publish_rate_hz = {rate!r} is out of range: allowed (0, 1000] [Hz]")
@@ -127,8 +157,16 @@ class SetpointNode(Node):
     def tick(self) -> None:
         if self.t0 is None:
             return
-        now = self.get_clock().now().nanoseconds / 1e9
-        self.pub.publish(Float64(data=float(self.profile(max(now - self.t0, 0.0)))))
+        now_ns = self.get_clock().now().nanoseconds
+        t = max(now_ns / 1e9 - self.t0, 0.0)
+        self.pub.publish(Float64(data=float(self.profile(t))))
+        if self.pub_preview is not None:
+            n = int(round(self.preview_horizon / self.preview_interval)) + 1
+            msg = TorquePreview()
+            msg.header.stamp = stamp_from_ns(now_ns)
+            msg.interval = self.preview_interval
+            msg.torque = [float(self.profile(t + i * self.preview_interval)) for i in range(n)]
+            self.pub_preview.publish(msg)
 
 
 def main(args: list[str] | None = None) -> None:
