@@ -1,7 +1,8 @@
 """Tracking by strategy: threshold, optimal and predictive through the real nodes, in lockstep.
 
 Each scenario runs plant (lockstep, 1 kHz samples), controller and setpoint
-as separate processes, once per strategy, with the strategy's defaults
+as separate processes, once per strategy, all with a 50 us minimum dwell,
+each otherwise with its defaults
 (threshold and optimal at the paper's fixed 20 Hz; predictive with its
 adaptive period and the setpoint's preview). A monitor here reads every
 /cvt/state sample and /cvt/cycle report and computes, from the first
@@ -12,8 +13,9 @@ commanded period on (period 0 runs before any command):
 - L2 per period: the mean over periods of the exact ||y - T|| the plant
   reports (its command's reference) [N*m*s^0.5]; it grows as sqrt(period),
   so the RMS column is the fair one across periods of different lengths;
-- efficiency: energy into the vehicle and the load (output kinetic + spring
-  + load work) per energy drawn from the flywheel (n/a when none was);
+- efficiency: shaft work into the vehicle and load per energy drawn from
+  the flywheel, over the clutch periods; regenerative efficiency likewise
+  over the brake periods (see efficiencies());
 - final flywheel speed and state of charge.
 
 Scenarios: a standstill hold at 600 N*m against a 600 N*m load (the paper's
@@ -41,10 +43,14 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_realtime import private_ros_env, spin_for  # noqa: E402
+from bench_realtime import private_ros_env, spin_for
 
 STRATEGIES = ("threshold", "optimal", "predictive")
 MOVING = ("launch", "sine", "drive_cycle")
+# Every strategy under the same switch: a fast clutch cannot pulse for less. (The
+# controller's default, 0, is the paper's ideal switch.)
+MIN_DWELL = 5e-5  # [s]
+STANDSTILL = 0.05  # [m/s]: a run that never reaches this did no work on the vehicle
 
 
 @dataclass(frozen=True)
@@ -71,6 +77,8 @@ def scenarios(share: Path) -> list[BenchScenario]:
 class Collected:
     stamps: list[float] = field(default_factory=list)
     torque: list[float] = field(default_factory=list)
+    speed: list[float] = field(default_factory=list)  # vehicle [m/s]
+    soc: list[float] = field(default_factory=list)
     states: list[Any] = field(default_factory=list)
     cycles: list[Any] = field(default_factory=list)
 
@@ -120,6 +128,8 @@ def run_one(sc: BenchScenario, strategy: str, share: Path, env: dict[str, str], 
     def on_state(m: Any) -> None:
         data.stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
         data.torque.append(m.spring_torque)
+        data.speed.append(m.vehicle_speed)
+        data.soc.append(m.flywheel_state_of_charge)
         if not data.states:
             data.states.append(m)
         data.states[1:] = [m]
@@ -129,14 +139,18 @@ def run_one(sc: BenchScenario, strategy: str, share: Path, env: dict[str, str], 
     tag = f"{sc.name}_{strategy}"
     procs = [
         start([*node_command("setpoint"), "--ros-args", *files, *over, *sim,
-               *[x for s in sc.setpoint_args for x in ("-p", s)], "-p", "publish_rate_hz:=100.0"],
+               *[x for s in sc.setpoint_args for x in ("-p", s)], "-p", "publish_rate_hz:=100.0",
+               # Profile time 0 is simulated time 0, and the controller has the first
+               # value before the plant's first sample (no start-up race).
+               "-p", "start_with_plant:=false"],
               logs / f"{tag}_setpoint.log", env),
-        start([*node_command("controller"), "--ros-args", *files, *over, *sim, "-p", f"strategy:={strategy}"],
+        start([*node_command("controller"), "--ros-args", *files, *over, *sim, "-p", f"strategy:={strategy}",
+               "-p", f"min_dwell:={MIN_DWELL}"],
               logs / f"{tag}_controller.log", env),
     ]
     spin_for(node, 1.5)
     procs.append(start([*node_command("plant"), "--ros-args", *files, *over, "-p", "clock_mode:=lockstep",
-                        "-p", "publish_rate_hz:=1000.0", "-p", "lockstep_min_subscribers:=3"],
+                        "-p", "publish_rate_hz:=1000.0", "-p", "lockstep_min_subscribers:=2"],  # controller, monitor
                        logs / f"{tag}_plant.log", env))
     wall0 = time.monotonic()
     limit = 60.0 + 20.0 * sc.duration
@@ -151,7 +165,52 @@ def run_one(sc: BenchScenario, strategy: str, share: Path, env: dict[str, str], 
     if not data.stamps or data.stamps[-1] < sc.duration:
         raise SystemExit(f"{tag}: reached {data.stamps[-1] if data.stamps else 0:.2f} of {sc.duration} s "
                          f"in {wall:.0f} s; logs in {logs}")
-    return figures(sc, strategy, data, reference_of(sc, share), wall, codes, logs / f"{tag}_controller.log")
+    ref = reference_of(sc, share)
+    runs[(sc.name, strategy)] = data
+    return figures(sc, strategy, data, ref, wall, codes, logs / f"{tag}_controller.log")
+
+
+runs: dict[tuple[str, str], Collected] = {}  # kept for the plot
+
+
+def plot_drive_cycle(share: Path, path: Path) -> None:
+    """Torque against demand, speed against the trace and state of charge, per strategy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cvt_sim.model.drivecycle import load_speed_trace
+
+    sc = next(s for s in scenarios(share) if s.name == "drive_cycle")
+    ref = reference_of(sc, share)
+    trace = load_speed_trace(share / "scenarios" / "urban_short.csv")
+    fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    tt = np.linspace(0.0, sc.duration, 2000)
+    ax[0].plot(tt, [ref(float(x)) for x in tt], "k", lw=1.5, label="demand")
+    ax[1].plot(trace.time, trace.speed, "k", lw=1.5, label="trace")
+    for strategy in STRATEGIES:
+        d = runs.get(("drive_cycle", strategy))
+        if d is None:
+            continue
+        o = np.argsort(d.stamps, kind="stable")
+        t = np.array(d.stamps)[o]
+        m = t <= sc.duration
+        ax[0].plot(t[m], np.array(d.torque)[o][m], lw=0.6, alpha=0.8, label=strategy)
+        ax[1].plot(t[m], np.array(d.speed)[o][m], lw=1.0, label=strategy)
+        ax[2].plot(t[m], np.array(d.soc)[o][m], lw=1.0, label=strategy)
+    ax[0].set_ylabel("spring torque [N*m]")
+    ax[1].set_ylabel("vehicle speed [m/s]")
+    ax[2].set_ylabel("flywheel state of charge [-]")
+    ax[2].set_xlabel("simulated time [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(loc="upper right", fontsize=8)
+    fig.suptitle("Short urban cycle, lockstep: threshold and optimal at 20 Hz, predictive adaptive")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def figures(sc: BenchScenario, strategy: str, data: Collected, ref: Any, wall: float, codes: list[int],
@@ -170,28 +229,52 @@ def figures(sc: BenchScenario, strategy: str, data: Collected, ref: Any, wall: f
     rms = float(np.sqrt(np.mean((y[keep] - r) ** 2)))
     used = [c for c in cycles if start <= c.period_start < sc.duration]
     l2 = float(np.mean([c.tracking_error for c in used])) if used else math.nan
-    first, last = data.states[0], data.states[-1]
-    drawn = first.flywheel_energy - last.flywheel_energy + (last.input_work - first.input_work)
-    useful = (last.output_energy - first.output_energy) + (last.spring_energy - first.spring_energy) \
-        + (last.load_work - first.load_work)
-    eff = useful / drawn if drawn > 1e-6 else math.nan
+    last = data.states[-1]
+    eff, regen = efficiencies(used)
+    if max(abs(v) for v in data.speed) < STANDSTILL:
+        eff = regen = math.nan  # a hold at a standstill does no work: efficiency has no meaning
     solve = math.nan
     for line in controller_log.read_text(errors="replace").splitlines():
         if "worst solve" in line:
             solve = float(line.rsplit("worst solve", 1)[1].split("ms")[0]) / 1e3
     periods = [c.period for c in used]
     return {"scenario": sc.name, "strategy": strategy, "rms_error_Nm": rms, "l2_per_period": l2,
-            "efficiency": eff, "final_flywheel_speed": float(last.flywheel_speed),
+            "efficiency": eff, "regen_efficiency": regen, "final_flywheel_speed": float(last.flywheel_speed),
             "final_state_of_charge": float(last.flywheel_state_of_charge), "periods": len(used),
-            "period_min_s": min(periods) if periods else math.nan, "period_max_s": max(periods) if periods else math.nan,
+            "period_min_s": min(periods, default=math.nan), "period_max_s": max(periods, default=math.nan),
             "worst_solve_s": solve, "wall_s": wall, "exit_codes": codes}
+
+
+def efficiencies(cycles: list[Any]) -> tuple[float, float]:
+    """(drive, regenerative) efficiency from the plant's exact per-period energy figures.
+
+    Per period the shaft work into the output (vehicle and load) is what the
+    flywheel and input gave less what the spring kept and the damper lost:
+    W = -dE_flywheel + W_in - dE_spring - E_damper. Drive: sum of W over
+    clutch periods per energy drawn from the flywheel in them. Regenerative:
+    energy the flywheel gained in brake periods per work taken from the
+    output in them. Either is n/a without such periods. (A whole-run ratio
+    would count a car left to coast, its energy spent on the road, as useful.)
+    """
+    def work(c: Any) -> float:
+        return -c.flywheel_energy_change + c.input_work - c.spring_energy_change - c.dissipated
+
+    drive = [c for c in cycles if c.actuator == 1]
+    brake = [c for c in cycles if c.actuator == 2]
+    drawn = sum(-c.flywheel_energy_change + c.input_work for c in drive)
+    taken = sum(-work(c) for c in brake)
+    gained = sum(c.flywheel_energy_change - c.input_work for c in brake)
+    eff = sum(work(c) for c in drive) / drawn if drawn > 1e-6 else math.nan
+    regen = gained / taken if taken > 1e-6 else math.nan
+    return eff, regen
 
 
 def table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Adds ratios to the same scenario's threshold row and prints the table."""
     base = {r["scenario"]: r for r in rows if r["strategy"] == "threshold"}
     print(f"{'scenario':>12} {'strategy':>10} {'RMS err':>8} {'ratio':>6} {'L2/period':>9} {'ratio':>6} "
-          f"{'efficiency':>10} {'ratio':>6} {'final w1':>8} {'SoC':>5} {'periods [ms]':>12} {'worst solve':>11}")
+          f"{'efficiency':>10} {'ratio':>6} {'regen':>7} {'final w1':>8} {'SoC':>5} {'periods [ms]':>12} "
+          f"{'worst solve':>11}")
     for r in rows:
         b = base.get(r["scenario"])
         ratio = lambda k, b=b, r=r: (r[k] / b[k]) if b and b[k] and math.isfinite(b[k]) else math.nan
@@ -200,9 +283,17 @@ def table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         eff = f"{r['efficiency'] * 100:9.3f}%" if math.isfinite(r["efficiency"]) else f"{'n/a':>10}"
         print(f"{r['scenario']:>12} {r['strategy']:>10} {r['rms_error_Nm']:8.1f} {r['rms_ratio']:6.2f} "
               f"{r['l2_per_period']:9.2f} {r['l2_ratio']:6.2f} {eff} {r['efficiency_ratio']:6.2f} "
+              f"{_pct(r['regen_efficiency'])} "
               f"{r['final_flywheel_speed']:8.1f} {r['final_state_of_charge']:5.2f} "
               f"{r['period_min_s'] * 1e3:5.0f}-{r['period_max_s'] * 1e3:<6.0f} {r['worst_solve_s'] * 1e3:8.1f} ms")
     return rows
+
+
+def _pct(x: float) -> str:
+    """A percentage; 'loss' where the flywheel lost energy while braking (see the README)."""
+    if not math.isfinite(x):
+        return f"{'n/a':>7}"
+    return f"{x * 100:6.2f}%" if x >= 0.0 else f"{'loss':>7}"
 
 
 def main() -> int:
@@ -210,6 +301,8 @@ def main() -> int:
     ap.add_argument("--only", default="", help="comma-separated scenarios (default: all)")
     ap.add_argument("--strategies", default=",".join(STRATEGIES))
     ap.add_argument("--log-dir", default="", help="node logs (default: a temporary directory)")
+    ap.add_argument("--plot", default="out/bench_control/drive_cycle.png",
+                    help="the drive-cycle figure (when that scenario runs); '' for none")
     args = ap.parse_args()
     import rclpy
     from ament_index_python.packages import get_package_share_directory
@@ -231,6 +324,9 @@ def main() -> int:
     finally:
         rclpy.try_shutdown()
     table(rows)
+    if args.plot and any(k[0] == "drive_cycle" for k in runs):
+        plot_drive_cycle(share, Path(args.plot))
+        print(f"# drive-cycle figure: {args.plot}")
     pred = {r["scenario"]: r for r in rows if r["strategy"] == "predictive"}
     met = all(pred[s]["rms_ratio"] <= 0.7 and not pred[s]["efficiency_ratio"] < 0.999
               for s in MOVING if s in pred and "threshold" in strategies)

@@ -197,3 +197,49 @@ def test_bad_startup_parameters_fail_clearly(tmp_path: Path) -> None:
     r = subprocess.run([exe("plant"), "--ros-args", "-p", "clock_mode:=sundial"], capture_output=True,
                        text=True, timeout=30)
     assert r.returncode != 0 and "clock_mode = 'sundial' is not allowed" in (r.stdout + r.stderr)
+
+
+def test_predictive_strategy_in_lockstep_adapts_its_period_and_keeps_its_limits(nodes: Nodes, ros: None) -> None:
+    # A moving car (road load) and a sine setpoint with its preview: the predictive
+    # controller shortens the period as the output speeds up, and every on-time is
+    # 0 or at least the dwell.
+    from ament_index_python.packages import get_package_share_directory
+
+    road = str(Path(get_package_share_directory("cvt_sim")) / "config" / "road_load.yaml")
+    probe = Probe("probe_predictive")
+    sim = ("-p", "use_sim_time:=true")
+    nodes.start("setpoint", "--params-file", road, *sim, "-p", "profile:=sine", "-p", "offset:=400.0",
+                "-p", "amplitude:=200.0", "-p", "frequency:=1.0", "-p", "publish_rate_hz:=100.0")
+    nodes.start("controller", "--params-file", road, *sim, "-p", "strategy:=predictive", "-p", "min_dwell:=1e-4")
+    _wait_subscribers(probe)
+    nodes.start("plant", "--params-file", road, "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=1000.0",
+                "-p", "lockstep_min_subscribers:=3")
+    ok = probe.spin_until(lambda: bool(probe.cycles) and probe.cycles[-1].period_start > 1.5, 90.0)
+    assert ok, nodes.log("plant")[-800:] + nodes.log("controller")[-800:]
+    codes = nodes.close()
+    assert all(c == 0 for c in codes.values()), codes
+    driven = [c for c in probe.cycles if c.actuator != 0]
+    assert driven and all(c.on_time == 0.0 or c.on_time >= 1e-4 - 1e-15 for c in driven)
+    assert min(c.period for c in driven) < 0.05 <= max(c.period for c in probe.cycles) + 1e-12
+    assert all(0.01 - 1e-12 <= c.period <= 0.05 + 1e-12 for c in driven)
+    # The preview was used, and the spring torque followed the sine within 15 % of its
+    # 400 N*m swing (the threshold rule at 20 Hz: about 80 N*m RMS).
+    log = nodes.log("controller")
+    assert "with a preview" in log and " 0 with a preview" not in log, log[-600:]
+    late = [c for c in driven if c.period_start > 0.5]
+    assert np.mean([c.rms_error for c in late]) < 60.0, [round(c.rms_error) for c in late]
+    assert np.all(np.isfinite([s.spring_torque for s in probe.states]))
+    assert probe.states[-1].vehicle_speed > 0.0 and 0.0 < probe.states[-1].flywheel_state_of_charge < 1.0
+    probe.close()
+
+
+@pytest.mark.parametrize("args, text", [
+    (("-p", "strategy:=clairvoyant"), "strategy = 'clairvoyant' is not allowed"),
+    (("-p", "min_dwell:=-1.0"), "min_dwell = -1.0 is out of range"),
+    (("-p", "horizon:=0"), "horizon = 0 is out of range"),
+    (("-p", "period_mode:=sometimes"), "period_mode = 'sometimes' is not allowed"),
+    (("-p", "min_pwm_period:=0.1", "-p", "max_pwm_period:=0.05"), "max_pwm_period"),
+])
+def test_bad_controller_parameters_fail_clearly(args: tuple[str, ...], text: str) -> None:
+    r = subprocess.run([exe("controller"), "--ros-args", *args], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and text in (r.stdout + r.stderr), r.stdout + r.stderr

@@ -133,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="demo", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=12.0, help="simulated seconds (default 12)")
     ap.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
-    ap.add_argument("--strategy", choices=("threshold", "optimal"), default="threshold")
+    ap.add_argument("--strategy", choices=("threshold", "optimal", "predictive"), default="threshold",
+                    help="the controller's strategy parameter (default threshold, the paper's rule)")
     ap.add_argument("--rate", type=float, default=1000.0, help="plant sample rate [Hz]")
     ap.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     ap.add_argument("--log-dir", default="out/demo", help="node logs and the analysis of the recording go here")

@@ -42,13 +42,15 @@ def load_speed_trace(path: str | Path) -> SpeedTrace:
     """Read a ``t,speed`` CSV; errors name the row and field."""
     p = Path(path)
     try:
-        lines = [ln for ln in p.read_text(encoding="utf-8").splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+        text = p.read_text(encoding="utf-8")
+        lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     except OSError as exc:
         raise ValueError(f"{p}: cannot read speed trace: {exc.strerror}") from None
     rows = list(csv.DictReader(io.StringIO("\n".join(lines))))
     if not rows or "t" not in rows[0] or "speed" not in rows[0]:
         raise ValueError(f"{p}: expected CSV columns t [s], speed [m/s]")
-    ts, vs = [], []
+    ts: list[float] = []
+    vs: list[float] = []
     for i, r in enumerate(rows):
         try:
             t, v = float(r["t"]), float(r["speed"])

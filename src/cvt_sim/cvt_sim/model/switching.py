@@ -25,7 +25,7 @@ from dataclasses import dataclass
 class ActuatorLimits:
     """Switching limits of the clutch and brake (SI units)."""
 
-    min_dwell: float = 5e-5  # shortest on and off interval [s]
+    min_dwell: float = 0.0   # shortest on and off interval [s] (0: the paper's ideal switch)
     max_duty: float = 1.0    # longest on-time as a fraction of the period [-]
 
     def __post_init__(self) -> None:
@@ -71,13 +71,13 @@ class AdaptivePeriod:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.step) and 1e-6 <= self.step <= 1.0):
-            raise ValueError(f"period step = {self.step!r} is out of range: allowed [1e-6, 1] [s]")
+            raise ValueError(f"period_step = {self.step!r} is out of range: allowed [1e-6, 1] [s]")
         if not (math.isfinite(self.min_period) and self.step <= self.min_period <= 10.0):
-            raise ValueError(f"min_period = {self.min_period!r} is out of range: allowed "
-                             f"[step = {self.step!r}, 10] [s]")
+            raise ValueError(f"min_pwm_period = {self.min_period!r} is out of range: allowed "
+                             f"[period_step = {self.step!r}, 10] [s]")
         if not (math.isfinite(self.max_period) and self.min_period <= self.max_period <= 10.0):
-            raise ValueError(f"max_period = {self.max_period!r} is out of range: allowed "
-                             f"[min_period = {self.min_period!r}, 10] [s]")
+            raise ValueError(f"max_pwm_period = {self.max_period!r} is out of range: allowed "
+                             f"[min_pwm_period = {self.min_period!r}, 10] [s]")
         if not (math.isfinite(self.ripple_fraction) and 0.0 < self.ripple_fraction <= 1.0):
             raise ValueError(f"ripple_fraction = {self.ripple_fraction!r} is out of range: allowed (0, 1]")
         if not (math.isfinite(self.floor_torque) and self.floor_torque > 0.0):

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -66,7 +67,7 @@ TUNING: dict[str, tuple[Any, str]] = {
     "max_pwm_period": (0.05, "adaptive period: longest [s], <= 10"),
     "period_step": (0.001, "adaptive period: whole multiples of this [s] (the plant's sample interval)"),
     "ripple_fraction": (0.05, "adaptive period: aimed droop of the torque per period, fraction of |T|, (0, 1]"),
-    "min_dwell": (5e-5, "shortest clutch or brake on and off interval [s], [0, 1]"),
+    "min_dwell": (0.0, "shortest clutch or brake on and off interval [s], [0, 1]; 0 = the paper's ideal switch"),
     "max_duty": (1.0, "longest on-time, fraction of the period, (0, 1]"),
     "horizon": (2, "predictive: periods optimised together, [1, 20]"),
 }
@@ -171,25 +172,37 @@ class ControllerNode(Node):
         stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
         self.preview = (stamp, float(msg.interval), values)
 
-    def reference(self, t_next: float, horizon: float) -> Reference:
-        """The reference from the next boundary (simulated time t_next [s]) on: the preview where it
-        covers [t_next, t_next + horizon], else the setpoint held."""
+    def reference(self, t_now: float, t_next: float, horizon: float) -> Reference:
+        """The reference from the next boundary (simulated time t_next [s]) on.
+
+        ``predictive``: the preview where it covers [t_next, t_next + horizon].
+        The paper's rules, and predictive without a preview: the setpoint held
+        at its value now (t_now, the sample's time), read from the preview
+        where it covers that instant (in lockstep the setpoint topic may lag
+        simulated time), else the last setpoint received.
+        """
         held = self.setpoint
-        if self.strategy != Strategy.PREDICTIVE.value or self.preview is None or self.epoch is None:
+        if self.preview is None or self.epoch is None:
             return lambda tau: held
         stamp, dt, values = self.preview
         t0 = (stamp - self.epoch) / 1e9  # the preview's first point in simulated time
-        if t0 > t_next + 1e-9 or t0 + dt * (len(values) - 1) < t_next + horizon - 1e-9:
-            return lambda tau: held
-        self.previewed += 1
         times = [t0 + i * dt for i in range(len(values))]
+        t_end = times[-1] if len(values) > 1 else t0
 
-        def ref(tau: float) -> float:
-            t = t_next + tau
+        def at(t: float) -> float:
+            if len(values) == 1:
+                return values[0]
             i = min(max(bisect.bisect_right(times, t) - 1, 0), len(values) - 2)
             w = min(max((t - times[i]) / dt, 0.0), 1.0)
             return values[i] + w * (values[i + 1] - values[i])
-        return ref
+
+        if self.strategy == Strategy.PREDICTIVE.value and t0 <= t_next + 1e-9 and t_next + horizon <= t_end + 1e-9:
+            self.previewed += 1
+            return lambda tau: at(t_next + tau)
+        if t0 <= t_now + 1e-9 <= t_end + 2e-9:
+            now = at(t_now)
+            return lambda tau: now
+        return lambda tau: held
 
     def on_state(self, msg: PlantState) -> None:
         k = int(msg.period_index)
@@ -222,7 +235,8 @@ class ControllerNode(Node):
         self.sent_for = k
         s = self.ctrl.settings
         horizon = s.adaptive.max_period * (s.predictive.horizon if self.strategy == "predictive" else 1)
-        cmd = self.ctrl.decide(model, self.reference(float(msg.period_start) + self.current.period, horizon),
+        t_now = float(msg.period_start) + float(msg.time_in_period)
+        cmd = self.ctrl.decide(model, self.reference(t_now, float(msg.period_start) + self.current.period, horizon),
                                self.params.pwm_period)
         self.solves += 1
         # Real time: the command must arrive before the boundary it is for.
@@ -238,10 +252,17 @@ class ControllerNode(Node):
         out.period = cmd.period
         out.on_time = cmd.on_time
         out.torque_reference = cmd.torque_reference
+        # The plant's first sample can arrive before this writer has matched the
+        # plant's command reader; a command published then is lost and a lockstep
+        # plant waits for it forever. Wait (briefly) for the match.
+        deadline = time.monotonic() + 2.0
+        while self.pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.005)
         self.pub.publish(out)
 
     def stop(self) -> None:
-        self.get_logger().info(f"{self.solves} commands ({self.previewed} with a preview); worst solve {self.ctrl.worst_solve_time * 1e3:.2f} ms")
+        self.get_logger().info(f"{self.solves} commands ({self.previewed} with a preview); "
+                               f"worst solve {self.ctrl.worst_solve_time * 1e3:.2f} ms")
 
 
 def main(args: list[str] | None = None) -> None:

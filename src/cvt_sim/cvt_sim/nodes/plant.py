@@ -425,7 +425,7 @@ class PlantNode(Node):
                                     and self.pub_state.get_subscription_count() >= need):
             time.sleep(0.05)
             waited += 0.05
-            if waited in (5.0,) or waited % 30.0 < 0.05 < waited:
+            if abs(waited - 5.0) < 0.025 or waited % 30.0 < 0.05 < waited:
                 self.get_logger().info("lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd")
         wall0 = time.monotonic()
         delay_periods = self.faults.delay_periods(self.plant.command.period)

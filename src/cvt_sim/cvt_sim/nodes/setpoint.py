@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING
 
 import yaml
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
@@ -114,7 +116,8 @@ class SetpointNode(Node):
         d("frequency", 0.0, ParameterDescriptor(description="sine frequency [Hz]"))
         d("file", "", ParameterDescriptor(description="table: YAML or CSV file of t [s], torque [N*m]; "
                                                     "drive_cycle: CSV of t [s], speed [m/s]"))
-        d("preview_horizon", 0.5, ParameterDescriptor(description="torque_preview: how far ahead [s], [0, 10]; 0 = off"))
+        d("preview_horizon", 0.5, ParameterDescriptor(
+            description="torque_preview: how far ahead [s], [0, 10]; 0 = off"))
         d("preview_interval", 0.005, ParameterDescriptor(description="torque_preview: point spacing [s], (0, 1]"))
         d("publish_rate_hz", 20.0, ParameterDescriptor(description="publication rate [Hz], (0, 1000]"))
         d("start_with_plant", True, ParameterDescriptor(
@@ -152,7 +155,19 @@ class SetpointNode(Node):
             self.create_subscription(PlantState, "/cvt/state", first_state, STREAM_QOS)
         else:
             self.t0 = self.get_clock().now().nanoseconds / 1e9
+            self.tick()
+            # On simulated time that has not started (no /clock yet) the timer below
+            # does not fire: repeat the first value on the steady clock meanwhile, so
+            # a controller started alongside has it before the plant's first sample.
+            self.pre_start = self.create_timer(0.1, self.tick_before_start,
+                                               clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(1.0 / rate, self.tick)
+
+    def tick_before_start(self) -> None:
+        if self.get_clock().now().nanoseconds == 0:
+            self.tick()
+        else:
+            self.pre_start.cancel()
 
     def tick(self) -> None:
         if self.t0 is None:
@@ -161,7 +176,7 @@ class SetpointNode(Node):
         t = max(now_ns / 1e9 - self.t0, 0.0)
         self.pub.publish(Float64(data=float(self.profile(t))))
         if self.pub_preview is not None:
-            n = int(round(self.preview_horizon / self.preview_interval)) + 1
+            n = round(self.preview_horizon / self.preview_interval) + 1
             msg = TorquePreview()
             msg.header.stamp = stamp_from_ns(now_ns)
             msg.interval = self.preview_interval
