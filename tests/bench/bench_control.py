@@ -50,7 +50,8 @@ MOVING = ("launch", "sine", "drive_cycle")
 # Every strategy under the same switch: a fast clutch cannot pulse for less. (The
 # controller's default, 0, is the paper's ideal switch.)
 MIN_DWELL = 5e-5  # [s]
-STANDSTILL = 0.05  # [m/s]: a run that never reaches this did no work on the vehicle
+STANDSTILL = 0.05  # [m]: a car that moved less did no work worth a ratio
+RADIUS = 0.375  # [m], the paper's car
 
 
 @dataclass(frozen=True)
@@ -81,6 +82,7 @@ class Collected:
     soc: list[float] = field(default_factory=list)
     states: list[Any] = field(default_factory=list)
     cycles: list[Any] = field(default_factory=list)
+    end: float = -math.inf  # stamp of states[-1] [s]
 
 
 def reference_of(sc: BenchScenario, share: Path) -> Any:
@@ -126,13 +128,18 @@ def run_one(sc: BenchScenario, strategy: str, share: Path, env: dict[str, str], 
     node = Node(f"bench_control_{sc.name}_{strategy}")
 
     def on_state(m: Any) -> None:
-        data.stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        data.stamps.append(t)
         data.torque.append(m.spring_torque)
         data.speed.append(m.vehicle_speed)
         data.soc.append(m.flywheel_state_of_charge)
+        # The first state and the last one inside the scenario (the plant runs on
+        # while the nodes are being stopped).
         if not data.states:
             data.states.append(m)
-        data.states[1:] = [m]
+        if t <= sc.duration and t >= data.end:
+            data.states[1:] = [m]
+            data.end = t
 
     node.create_subscription(PlantState, "/cvt/state", on_state, LOCKSTEP_STREAM_QOS)
     node.create_subscription(CycleReport, "/cvt/cycle", data.cycles.append, LOCKSTEP_STREAM_QOS)
@@ -231,7 +238,8 @@ def figures(sc: BenchScenario, strategy: str, data: Collected, ref: Any, wall: f
     l2 = float(np.mean([c.tracking_error for c in used])) if used else math.nan
     last = data.states[-1]
     eff, regen = efficiencies(used)
-    if max(abs(v) for v in data.speed) < STANDSTILL:
+    first = data.states[0]
+    if abs(last.output_angle - first.output_angle) * RADIUS < STANDSTILL:
         eff = regen = math.nan  # a hold at a standstill does no work: efficiency has no meaning
     solve = math.nan
     for line in controller_log.read_text(errors="replace").splitlines():

@@ -43,7 +43,7 @@ class PredictiveSettings:
     horizon: int = 2          # periods optimised together
     passes: int = 1           # coordinate-descent sweeps per solve
     xatol: float = 1e-7       # on-time resolution of the search [s] (0.2 N*m of winding at 2000 rad/s)
-    max_evaluations: int = 20  # Brent evaluations per coordinate
+    max_evaluations: int = 20  # Brent evaluations per bracket
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and 1 <= self.horizon <= 20):
@@ -148,10 +148,22 @@ def solve_horizon(model: Plant, references: list[float], period: float, *,
             return run(start, j, [u, *rest])[0]
 
         out = [(cost(hi), hi)]
-        if hi - lo > settings.xatol:
-            res = minimize_scalar(cost, bounds=(max(lo, 0.0), hi), method="bounded",
+        if hi - lo <= settings.xatol:
+            return out
+        # The minimum lies near the on-time that just reaches the reference (an
+        # exact root, cheap): search around it first, the whole interval only if
+        # the minimum sits on that bracket's edge.
+        reach = threshold_on_time(start, references[j], margin=0.0, period=period, actuator=acts[j])
+        a, b = max(lo, 0.5 * reach, 0.0), min(hi, 2.0 * max(reach, lo) + lo)
+        brackets = [(a, b), (max(lo, 0.0), hi)] if lo <= a < b <= hi and (a, b) != (lo, hi) else [(max(lo, 0.0), hi)]
+        for a, b in brackets:
+            res = minimize_scalar(cost, bounds=(a, b), method="bounded",
                                   options={"xatol": settings.xatol, "maxiter": settings.max_evaluations})
-            out.append((float(res.fun), limits.project(float(res.x), period)))
+            x = float(res.x)
+            out.append((float(res.fun), limits.project(x, period)))
+            edge = 0.02 * (b - a)
+            if (x - a > edge or a <= lo) and (b - x > edge or b >= hi):
+                break
         return out
 
     def descend(plan: list[float], first: int) -> tuple[float, list[float]]:

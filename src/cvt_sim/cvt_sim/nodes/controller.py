@@ -175,7 +175,8 @@ class ControllerNode(Node):
     def reference(self, t_now: float, t_next: float, horizon: float) -> Reference:
         """The reference from the next boundary (simulated time t_next [s]) on.
 
-        ``predictive``: the preview where it covers [t_next, t_next + horizon].
+        ``predictive``: the preview where it covers t_next (its last value held
+        beyond its end).
         The paper's rules, and predictive without a preview: the setpoint held
         at its value now (t_now, the sample's time), read from the preview
         where it covers that instant (in lockstep the setpoint topic may lag
@@ -196,8 +197,10 @@ class ControllerNode(Node):
             w = min(max((t - times[i]) / dt, 0.0), 1.0)
             return values[i] + w * (values[i + 1] - values[i])
 
-        if self.strategy == Strategy.PREDICTIVE.value and t0 <= t_next + 1e-9 and t_next + horizon <= t_end + 1e-9:
-            self.previewed += 1
+        if self.strategy == Strategy.PREDICTIVE.value and t0 <= t_next + 1e-9 <= t_end + 2e-9:
+            # Past its last point the preview's last value holds (a setpoint node
+            # behind simulated time); the count says how often it covered the horizon.
+            self.previewed += t_next + horizon <= t_end + 1e-9
             return lambda tau: at(t_next + tau)
         if t0 <= t_now + 1e-9 <= t_end + 2e-9:
             now = at(t_now)

@@ -11,8 +11,8 @@ cvt_sim.model.drivecycle). Time is the node's clock from its start
 (simulated time with use_sim_time).
 
 With ``preview_horizon`` > 0 it also publishes ``/cvt/torque_preview``
-(TorquePreview): the profile from now on at ``preview_interval``, which
-the ``predictive`` controller aims at.
+(TorquePreview): the profile at ``preview_interval`` from 0.1 s ago to
+``preview_horizon`` ahead, which the ``predictive`` controller aims at.
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ from .common import COMMAND_QOS, LATEST_QOS, declare_model_parameters, run_node,
 if TYPE_CHECKING:
     from ..model import Parameters
 
+PREVIEW_HISTORY = 0.1  # [s] of the past each preview repeats
 PROFILES = ("constant", "steps", "ramp", "sine", "table", "drive_cycle")
 Profile = Callable[[float], float]
 
@@ -116,7 +117,7 @@ class SetpointNode(Node):
         d("frequency", 0.0, ParameterDescriptor(description="sine frequency [Hz]"))
         d("file", "", ParameterDescriptor(description="table: YAML or CSV file of t [s], torque [N*m]; "
                                                     "drive_cycle: CSV of t [s], speed [m/s]"))
-        d("preview_horizon", 0.5, ParameterDescriptor(
+        d("preview_horizon", 1.0, ParameterDescriptor(
             description="torque_preview: how far ahead [s], [0, 10]; 0 = off"))
         d("preview_interval", 0.005, ParameterDescriptor(description="torque_preview: point spacing [s], (0, 1]"))
         d("publish_rate_hz", 20.0, ParameterDescriptor(description="publication rate [Hz], (0, 1000]"))
@@ -176,11 +177,16 @@ class SetpointNode(Node):
         t = max(now_ns / 1e9 - self.t0, 0.0)
         self.pub.publish(Float64(data=float(self.profile(t))))
         if self.pub_preview is not None:
-            n = round(self.preview_horizon / self.preview_interval) + 1
+            # Points on a fixed grid of profile time (every message agrees where they
+            # overlap), from PREVIEW_HISTORY back: a reader a little behind this node's
+            # clock (lockstep) still finds its present in it.
+            dt = self.preview_interval
+            first = max(math.floor((t - PREVIEW_HISTORY) / dt), 0)
+            n = round((self.preview_horizon + PREVIEW_HISTORY) / dt) + 1
             msg = TorquePreview()
-            msg.header.stamp = stamp_from_ns(now_ns)
-            msg.interval = self.preview_interval
-            msg.torque = [float(self.profile(t + i * self.preview_interval)) for i in range(n)]
+            msg.header.stamp = stamp_from_ns(now_ns - round((t - first * dt) * 1e9))
+            msg.interval = dt
+            msg.torque = [float(self.profile((first + i) * dt)) for i in range(n)]
             self.pub_preview.publish(msg)
 
 
