@@ -201,3 +201,16 @@ def test_sliding_overrunning_clutch_does_not_stall_the_plant() -> None:
     assert len(res.mode_changes) < 5000
     assert np.all(np.isfinite(plant.state))
     assert abs(plant.ledger.residual(plant.stored()) - before) < 1e-6
+
+
+def test_period_floor_keeps_adaptive_periods_above_the_solve_time() -> None:
+    from cvt_sim.model.strategy import PwmController
+
+    plant = Plant(Parameters().replace(**ROAD, initial_output_speed=10.0))
+    ctrl = PwmController(ControllerSettings(strategy=Strategy.PREDICTIVE))
+    fast = ctrl.choose_period(plant, 600.0, 0.05)
+    assert fast == pytest.approx(0.01)  # the law's minimum at this speed
+    ctrl.period_floor = 0.0234
+    assert ctrl.choose_period(plant, 600.0, 0.05) == pytest.approx(0.024)  # whole steps, above the floor
+    ctrl.period_floor = 1.0
+    assert ctrl.choose_period(plant, 600.0, 0.05) == pytest.approx(0.05)  # never past max_pwm_period

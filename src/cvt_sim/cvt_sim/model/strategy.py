@@ -20,6 +20,7 @@ the paper ran them.
 from __future__ import annotations
 
 import enum
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -83,6 +84,9 @@ class PwmController:
         self.plan: Plan | None = None
         self.worst_solve_time = 0.0
         self.last_solve_time = 0.0
+        # The shortest adaptive period allowed [s], on top of min_pwm_period. A real-time
+        # caller raises it to what its solves take; simulated time needs none.
+        self.period_floor = 0.0
 
     def reset(self) -> None:
         self.plan = None
@@ -91,7 +95,12 @@ class PwmController:
         s = self.settings
         if not s.adapts:
             return fixed_period
-        return s.adaptive.period(float(model.state[W3]), reference, model.params.spring_rate)
+        p = s.adaptive.period(float(model.state[W3]), reference, model.params.spring_rate)
+        if self.period_floor > p:
+            # Real time: no shorter than the solves need (see period_floor).
+            step_ns = round(s.adaptive.step * 1e9)
+            p = min(math.ceil(round(self.period_floor * 1e9) / step_ns) * step_ns / 1e9, s.adaptive.max_period)
+        return p
 
     def decide(self, model: Plant, reference: Reference, fixed_period: float) -> PwmCommand:
         """The command for the period starting where ``model`` stands."""

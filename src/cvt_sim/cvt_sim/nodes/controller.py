@@ -89,6 +89,8 @@ class ControllerNode(Node):
         self.model = Plant(self.params)
         self.preview: tuple[float, float, list[float]] | None = None  # (first point [s sim], interval, torques)
         self.solves = 0
+        self.recent_solves: list[float] = []
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.previewed = 0  # solves that had a preview covering their horizon
         self.setpoint = 0.0
         self.sent_for: int = -1  # period index the last command was computed for
@@ -242,6 +244,12 @@ class ControllerNode(Node):
         cmd = self.ctrl.decide(model, self.reference(t_now, float(msg.period_start) + self.current.period, horizon),
                                self.params.pwm_period)
         self.solves += 1
+        if not self.sim_time:
+            # Real time: a command must be ready before its boundary, so the adaptive
+            # period stays above 2.5 times the slowest of the recent solves.
+            self.recent_solves.append(self.ctrl.last_solve_time)
+            del self.recent_solves[:-50]
+            self.ctrl.period_floor = 2.5 * max(self.recent_solves)
         # Real time: the command must arrive before the boundary it is for.
         left = self.current.period - float(msg.time_in_period)
         if self.ctrl.last_solve_time > 0.5 * left:
