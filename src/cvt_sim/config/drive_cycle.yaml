@@ -1,7 +1,7 @@
 # The drive-cycle machine: the paper's car on the road (as road_load.yaml)
 # with a lightly damped spring. The paper's damper (damping ratio 0.06,
 # b = 55 N*m*s/rad) sits across the spring, so every clutch pulse slips it at
-# the flywheel's speed: it dissipates about b * omega1 * omega3, 0.6 MW at
+# the flywheel's speed: it dissipates about b * omega1 * omega3, 0.6-0.9 MW at
 # 10 km/h, and empties the flywheel ~7 s into the urban cycle. A steel spring's
 # own damping (ratio 0.001) lets the cycle run on the flywheel's charge.
 /**:
