@@ -88,10 +88,9 @@ class Collected:
 def reference_of(sc: BenchScenario, share: Path) -> Any:
     """The scenario's reference r(t) [N*m], computed as the setpoint node computes it."""
     from cvt_sim.model import load_config
-    from cvt_sim.model.params import Parameters
     from cvt_sim.nodes.setpoint import make_profile
 
-    params = Parameters.from_mapping(load_config(share / "config" / "cvt_sim.yaml").as_dict())
+    params = load_config(share / "config" / "cvt_sim.yaml")
     for f in sc.params_files:
         params = params.replace(**_section(share / "config" / f))
     for o in sc.overrides:
@@ -338,7 +337,9 @@ def main() -> int:
     pred = {r["scenario"]: r for r in rows if r["strategy"] == "predictive"}
     met = all(pred[s]["rms_ratio"] <= 0.7 and not pred[s]["efficiency_ratio"] < 0.999
               for s in MOVING if s in pred and "threshold" in strategies)
-    print(json.dumps({"rows": rows, "moving": list(MOVING), "target_met": met, "logs": str(logs)}))
+    # Strict JSON: figures that do not apply (n/a) are null, not NaN.
+    clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
+    print(json.dumps({"rows": clean, "moving": list(MOVING), "target_met": met, "logs": str(logs)}, allow_nan=False))
     return 0
 
 

@@ -58,7 +58,6 @@ def run_closed_loop(params: Parameters, reference: Callable[[float], float], dur
     reports: list[PeriodReport] = []
     solve: list[float] = []
     cols: list[FloatArray] = []
-    current = plant.command
     while plant.time < duration:
         t_decide = plant.time
         model = plant.clone()
@@ -78,8 +77,6 @@ def run_closed_loop(params: Parameters, reference: Callable[[float], float], dur
         if len(s):
             cols.append(np.vstack([s.time, s.spring_torque, s.state[:, W1], s.state[:, W3]]))
         plant.apply_at_boundary(cmd)
-        current = cmd
-    del current
     data = np.hstack(cols) if cols else np.zeros((4, 0))
     keep = data[0] < duration
     data = data[:, keep]

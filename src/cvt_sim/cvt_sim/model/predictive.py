@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from scipy.optimize import minimize_scalar
 
@@ -62,8 +62,7 @@ class Plan:
     period: float             # [s]
     cost: float               # predicted J [N^2*m^2*s]
     solve_time: float         # wall time of the solve [s]
-    evaluations: int = 0
-    first_costs: list[float] = field(default_factory=list)
+    evaluations: int = 0      # period predictions run
 
     def command(self, j: int = 0) -> PwmCommand:
         return PwmCommand(self.actuators[j], self.on_times[j], self.period, self.references[j])
