@@ -335,8 +335,9 @@ def main() -> int:
         plot_drive_cycle(share, Path(args.plot))
         print(f"# drive-cycle figure: {args.plot}")
     pred = {r["scenario"]: r for r in rows if r["strategy"] == "predictive"}
-    met = all(pred[s]["rms_ratio"] <= 0.7 and not pred[s]["efficiency_ratio"] < 0.999
-              for s in MOVING if s in pred and "threshold" in strategies)
+    # Judged only when every moving scenario ran with both strategies (else null).
+    met = all(pred[s]["rms_ratio"] <= 0.7 and not pred[s]["efficiency_ratio"] < 0.999 for s in MOVING) \
+        if all(s in pred for s in MOVING) and "threshold" in strategies else None
     # Strict JSON: figures that do not apply (n/a) are null, not NaN.
     clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
     print(json.dumps({"rows": clean, "moving": list(MOVING), "target_met": met, "logs": str(logs)}, allow_nan=False))
