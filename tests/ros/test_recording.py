@@ -196,8 +196,15 @@ def test_replay_reproduces_sequence_and_timing(run60: dict[str, Any], nodes: Nod
     # Replay sleeps to absolute deadlines from its start; what is left is wake-up and
     # transport latency (well under 1 ms typically, a few ms on this loaded 2-core VM).
     # 20 ms over 5 s bounds a wrong rate (1 % would be 50 ms) and lost timing.
-    assert np.max(np.abs(lag)) < 0.020 and np.percentile(np.abs(lag), 99) < 0.010, \
-        (np.max(np.abs(lag)), np.percentile(np.abs(lag), 99))
+    assert np.max(np.abs(lag)) < 0.020, np.max(np.abs(lag))
+    # Jitter about the rate: log times are the recorder's system clock, arrivals the
+    # monotonic clock, and on this VM the two have once run 0.2 % apart over the
+    # recording's first seconds (a lag growing evenly to 12 ms). The rate is held
+    # to 0.5 % and the jitter around it to 10 ms at p99.
+    slope, icept = np.polyfit(logged, lag, 1)
+    resid = lag - (slope * logged + icept)
+    assert abs(slope) < 0.005 and np.percentile(np.abs(resid), 99) < 0.010, \
+        (slope, np.percentile(np.abs(resid), 99))
 
 
 def test_resimulating_the_realtime_recording(run60: dict[str, Any]) -> None:
