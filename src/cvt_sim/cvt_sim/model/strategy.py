@@ -20,10 +20,10 @@ the paper ran them.
 from __future__ import annotations
 
 import enum
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 from .commands import PwmCommand
 from .control import optimal_on_time, threshold_on_time
@@ -47,7 +47,11 @@ class PeriodMode(enum.Enum):
     ADAPTIVE = "adaptive"
 
 
-def parse_enum(kind: type[enum.Enum], field_name: str, value: str) -> enum.Enum:
+E = TypeVar("E", bound=enum.Enum)
+
+
+def parse_enum(kind: type[E], field_name: str, value: str) -> E:
+    """The member of ``kind`` with this value, or a ValueError naming the field and the choices."""
     try:
         return kind(value)
     except ValueError:
@@ -95,12 +99,8 @@ class PwmController:
         s = self.settings
         if not s.adapts:
             return fixed_period
-        p = s.adaptive.period(float(model.state[W3]), reference, model.params.spring_rate)
-        if self.period_floor > p:
-            # Real time: no shorter than the solves need (see period_floor).
-            step_ns = round(s.adaptive.step * 1e9)
-            p = min(math.ceil(round(self.period_floor * 1e9) / step_ns) * step_ns / 1e9, s.adaptive.max_period)
-        return p
+        return s.adaptive.period(float(model.state[W3]), reference, model.params.spring_rate,
+                                 floor=self.period_floor)
 
     def decide(self, model: Plant, reference: Reference, fixed_period: float) -> PwmCommand:
         """The command for the period starting where ``model`` stands."""

@@ -20,6 +20,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .params import FieldSpec
+
 
 @dataclass(frozen=True)
 class ActuatorLimits:
@@ -29,10 +31,9 @@ class ActuatorLimits:
     max_duty: float = 1.0    # longest on-time as a fraction of the period [-]
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.min_dwell) and 0.0 <= self.min_dwell <= 1.0):
-            raise ValueError(f"min_dwell = {self.min_dwell!r} is out of range: allowed [0, 1] [s]")
-        if not (math.isfinite(self.max_duty) and 0.0 < self.max_duty <= 1.0):
-            raise ValueError(f"max_duty = {self.max_duty!r} is out of range: allowed (0, 1] [-]")
+        FieldSpec("min_dwell", "s", "shortest on and off interval", low=0.0, high=1.0).check(self.min_dwell)
+        FieldSpec("max_duty", "-", "longest on-time per period", low=0.0, high=1.0,
+                  low_inclusive=False).check(self.max_duty)
 
     def highest(self, period: float) -> float:
         """The longest allowed on-time in a period [s]."""
@@ -70,25 +71,29 @@ class AdaptivePeriod:
     floor_torque: float = 100.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.step) and 1e-6 <= self.step <= 1.0):
-            raise ValueError(f"period_step = {self.step!r} is out of range: allowed [1e-6, 1] [s]")
-        if not (math.isfinite(self.min_period) and self.step <= self.min_period <= 10.0):
-            raise ValueError(f"min_pwm_period = {self.min_period!r} is out of range: allowed "
-                             f"[period_step = {self.step!r}, 10] [s]")
-        if not (math.isfinite(self.max_period) and self.min_period <= self.max_period <= 10.0):
-            raise ValueError(f"max_pwm_period = {self.max_period!r} is out of range: allowed "
-                             f"[min_pwm_period = {self.min_period!r}, 10] [s]")
-        if not (math.isfinite(self.ripple_fraction) and 0.0 < self.ripple_fraction <= 1.0):
-            raise ValueError(f"ripple_fraction = {self.ripple_fraction!r} is out of range: allowed (0, 1]")
-        if not (math.isfinite(self.floor_torque) and self.floor_torque > 0.0):
-            raise ValueError(f"floor_torque = {self.floor_torque!r} is out of range: allowed (0, inf) [N*m]")
+        # Names as the controller's parameters; the lower bounds follow the fields before.
+        FieldSpec("period_step", "s", "adaptive period step", low=1e-6, high=1.0).check(self.step)
+        FieldSpec("min_pwm_period", "s", "shortest adaptive period, >= period_step", low=self.step,
+                  high=10.0).check(self.min_period)
+        FieldSpec("max_pwm_period", "s", "longest adaptive period, >= min_pwm_period", low=self.min_period,
+                  high=10.0).check(self.max_period)
+        FieldSpec("ripple_fraction", "-", "aimed torque droop per period", low=0.0, high=1.0,
+                  low_inclusive=False).check(self.ripple_fraction)
+        FieldSpec("floor_torque", "N*m", "least torque the droop is taken of", low=0.0,
+                  low_inclusive=False).check(self.floor_torque)
 
-    def period(self, output_speed: float, torque: float, spring_rate: float) -> float:
-        """The PWM period [s] for output speed [rad/s] and reference torque [N*m]."""
+    def period(self, output_speed: float, torque: float, spring_rate: float, *, floor: float = 0.0) -> float:
+        """The PWM period [s] for output speed [rad/s] and reference torque [N*m].
+
+        ``floor`` [s]: a shortest period on top of min_period (a real-time
+        controller's solve time), rounded up to whole steps.
+        """
         unwind = spring_rate * abs(output_speed)  # torque lost per second while held [N*m/s]
         want = math.inf if unwind == 0.0 else self.ripple_fraction * max(abs(torque), self.floor_torque) / unwind
         p = min(max(want, self.min_period), self.max_period)
         # Whole steps on the nanosecond grid, never below min_period.
         step_ns = round(self.step * 1e9)
         n = max(math.floor(round(p * 1e9) / step_ns + 1e-9), math.ceil(round(self.min_period * 1e9) / step_ns - 1e-9))
+        if n * step_ns < floor * 1e9:
+            return min(math.ceil(round(floor * 1e9) / step_ns) * step_ns / 1e9, self.max_period)
         return n * step_ns / 1e9

@@ -27,7 +27,6 @@ valid one is kept.
 
 from __future__ import annotations
 
-import bisect
 import math
 import time
 from typing import Any
@@ -83,11 +82,9 @@ class ControllerNode(Node):
             description="threshold rule: switch off at (1 + margin) * |T| [-], in [0, 1]"))
         for name, (default, text) in TUNING.items():
             self.declare_parameter(name, default, ParameterDescriptor(description=text, read_only=True))
-        self.strategy = self._check_strategy(str(self.get_parameter("strategy").value))
-        self.margin = float(self.get_parameter("threshold_margin").value)
         self.ctrl = PwmController(self._settings())
         self.model = Plant(self.params)
-        self.preview: tuple[float, float, list[float]] | None = None  # (first point [s sim], interval, torques)
+        self.preview: tuple[int, float, np.ndarray] | None = None  # (first point's stamp [ns], interval [s], N*m)
         self.solves = 0
         self.recent_solves: list[float] = []
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
@@ -108,33 +105,27 @@ class ControllerNode(Node):
         s = self.ctrl.settings
         period = (f"adaptive period [{s.adaptive.min_period:g}, {s.adaptive.max_period:g}] s" if s.adapts
                   else f"period {self.params.pwm_period:g} s")
-        self.get_logger().info(f"controller: {self.strategy} strategy, {period}, min dwell {s.limits.min_dwell:g} s")
-
-    @staticmethod
-    def _check_strategy(name: str) -> str:
-        if name not in STRATEGIES:
-            raise ValueError(f"strategy = {name!r} is not allowed: one of {', '.join(STRATEGIES)}")
-        return name
+        self.get_logger().info(f"controller: {s.strategy.value} strategy, {period}, min dwell {s.limits.min_dwell:g} s")
 
     def _settings(self) -> ControllerSettings:
         """The core's settings from the parameters; a bad value exits naming the field and range."""
         g = lambda n: self.get_parameter(n).value
-        horizon = g("horizon")
-        if not (isinstance(horizon, int) and 1 <= horizon <= 20):
-            raise ValueError(f"horizon = {horizon!r} is out of range: allowed integers [1, 20] [periods]")
         return ControllerSettings(
-            strategy=Strategy(self.strategy),
-            period_mode=PeriodMode(parse_enum(PeriodMode, "period_mode", str(g("period_mode"))).value),
-            threshold_margin=self.margin,
+            strategy=parse_enum(Strategy, "strategy", str(g("strategy"))),
+            period_mode=parse_enum(PeriodMode, "period_mode", str(g("period_mode"))),
+            threshold_margin=float(g("threshold_margin")),
             limits=ActuatorLimits(min_dwell=float(g("min_dwell")), max_duty=float(g("max_duty"))),
             adaptive=AdaptivePeriod(min_period=float(g("min_pwm_period")), max_period=float(g("max_pwm_period")),
                                     step=float(g("period_step")), ripple_fraction=float(g("ripple_fraction"))),
-            predictive=PredictiveSettings(horizon=horizon))
+            predictive=PredictiveSettings(horizon=g("horizon")))
 
     def on_set_parameters(self, params: list[Parameter]) -> Any:
         for p in params:
-            if p.name == "strategy" and p.value not in STRATEGIES:
-                return refused(f"strategy = {p.value!r} is not allowed: one of {', '.join(STRATEGIES)}")
+            if p.name == "strategy":
+                try:
+                    parse_enum(Strategy, "strategy", str(p.value))
+                except ValueError as exc:
+                    return refused(str(exc))
             if p.name == "threshold_margin" and not (isinstance(p.value, float) and 0.0 <= p.value <= 1.0):
                 return refused(f"threshold_margin = {p.value!r} is out of range: allowed [0, 1]")
         new, reason = validate_changes(self.params, params)
@@ -142,12 +133,10 @@ class ControllerNode(Node):
             return refused(reason)
         for p in params:
             if p.name == "strategy":
-                self.strategy = str(p.value)
-                self.ctrl.settings.strategy = Strategy(self.strategy)
+                self.ctrl.settings.strategy = Strategy(str(p.value))
                 self.ctrl.reset()
             elif p.name == "threshold_margin":
-                self.margin = float(p.value)
-                self.ctrl.settings.threshold_margin = self.margin
+                self.ctrl.settings.threshold_margin = float(p.value)
         if new != self.params:
             self.params = new
             self.model = Plant(new)
@@ -172,7 +161,7 @@ class ControllerNode(Node):
                           f"{len(values)} points")
             return
         stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-        self.preview = (stamp, float(msg.interval), values)
+        self.preview = (stamp, float(msg.interval), np.array(values))
 
     def reference(self, t_now: float, t_next: float, horizon: float) -> Reference:
         """The reference from the next boundary (simulated time t_next [s]) on.
@@ -189,17 +178,13 @@ class ControllerNode(Node):
             return lambda tau: held
         stamp, dt, values = self.preview
         t0 = (stamp - self.epoch) / 1e9  # the preview's first point in simulated time
-        times = [t0 + i * dt for i in range(len(values))]
-        t_end = times[-1] if len(values) > 1 else t0
+        times = t0 + dt * np.arange(values.size)
+        t_end = float(times[-1])
 
         def at(t: float) -> float:
-            if len(values) == 1:
-                return values[0]
-            i = min(max(bisect.bisect_right(times, t) - 1, 0), len(values) - 2)
-            w = min(max((t - times[i]) / dt, 0.0), 1.0)
-            return values[i] + w * (values[i + 1] - values[i])
+            return float(np.interp(t, times, values))  # linear, the end values held beyond
 
-        if self.strategy == Strategy.PREDICTIVE.value and t0 <= t_next + 1e-9 <= t_end + 2e-9:
+        if self.ctrl.settings.strategy is Strategy.PREDICTIVE and t0 <= t_next + 1e-9 <= t_end + 2e-9:
             # Past its last point the preview's last value holds (a setpoint node
             # behind simulated time); the count says how often it covered the horizon.
             self.previewed += t_next + horizon <= t_end + 1e-9
@@ -215,7 +200,8 @@ class ControllerNode(Node):
         # The plant's time origin: stamp less its simulated time. A reset or a
         # restarted plant moves it (or sends the period index back): it runs no
         # command of ours now.
-        epoch = stamp - round((float(msg.period_start) + float(msg.time_in_period)) * 1e9)
+        t_now = float(msg.period_start) + float(msg.time_in_period)  # the sample's simulated time [s]
+        epoch = stamp - round(t_now * 1e9)
         moved = self.epoch is not None and abs(epoch - self.epoch) > 0.5e9 * self.current.period
         if k < self.sent_for or moved:
             self.get_logger().info(f"plant restarted or reset (period {self.sent_for} -> {k}, time origin moved "
@@ -239,21 +225,20 @@ class ControllerNode(Node):
         model.advance_to(model.period_end)
         self.sent_for = k
         s = self.ctrl.settings
-        horizon = s.adaptive.max_period * (s.predictive.horizon if self.strategy == "predictive" else 1)
-        t_now = float(msg.period_start) + float(msg.time_in_period)
+        horizon = s.adaptive.max_period * (s.predictive.horizon if s.strategy is Strategy.PREDICTIVE else 1)
         cmd = self.ctrl.decide(model, self.reference(t_now, float(msg.period_start) + self.current.period, horizon),
                                self.params.pwm_period)
         self.solves += 1
+        # Real time: a command must be ready before its boundary (lockstep waits for
+        # it), so the adaptive period stays above 2.5 times the slowest recent solve,
+        # and a solve that took most of what was left is reported.
+        left = self.current.period - float(msg.time_in_period)
         if not self.sim_time:
-            # Real time: a command must be ready before its boundary, so the adaptive
-            # period stays above 2.5 times the slowest of the recent solves.
             self.recent_solves.append(self.ctrl.last_solve_time)
             del self.recent_solves[:-50]
             self.ctrl.period_floor = 2.5 * max(self.recent_solves)
-        # Real time: the command must arrive before the boundary it is for.
-        left = self.current.period - float(msg.time_in_period)
-        if self.ctrl.last_solve_time > 0.5 * left:
-            self.log.warn("slow_solve", f"{self.strategy}: a solve took {self.ctrl.last_solve_time * 1e3:.1f} ms of "
+        if not self.sim_time and self.ctrl.last_solve_time > 0.5 * left:
+            self.log.warn("slow_solve", f"{s.strategy.value}: a solve took {self.ctrl.last_solve_time * 1e3:.1f} ms of "
                           f"the {left * 1e3:.1f} ms left in the period (worst so far "
                           f"{self.ctrl.worst_solve_time * 1e3:.1f} ms); raise min_pwm_period or lower horizon")
         self.current = cmd
