@@ -113,8 +113,8 @@ def run_one(sc: BenchScenario, strategy: str, share: Path, env: dict[str, str], 
     from rclpy.node import Node
 
     from cvt_sim.demo import node_command, start, stop
-    from cvt_sim.nodes.common import LOCKSTEP_STREAM_QOS
-    from cvt_sim_interfaces.msg import CycleReport, PlantState
+    from cvt_sim.nodes.common import LATEST_QOS, LOCKSTEP_STREAM_QOS
+    from cvt_sim_interfaces.msg import CycleReport, PlantState, TorquePreview
 
     files: list[str] = []
     for f in ("cvt_sim.yaml", *sc.params_files):
@@ -154,7 +154,15 @@ def run_one(sc: BenchScenario, strategy: str, share: Path, env: dict[str, str], 
                "-p", f"min_dwell:={MIN_DWELL}"],
               logs / f"{tag}_controller.log", env),
     ]
-    spin_for(node, 1.5)
+    # The plant starts once the setpoint's preview is out (its start-up takes a
+    # varying second or two): a fixed wait sometimes left the controller without
+    # it for the first period, and the run then started a period late.
+    previews: list[Any] = []
+    node.create_subscription(TorquePreview, "/cvt/torque_preview", previews.append, LATEST_QOS)
+    waited = time.monotonic()
+    while not previews and time.monotonic() - waited < 30.0:
+        spin_for(node, 0.1)
+    spin_for(node, 0.5)  # the controller's copy, a steady-clock repeat later
     procs.append(start([*node_command("plant"), "--ros-args", *files, *over, "-p", "clock_mode:=lockstep",
                         "-p", "publish_rate_hz:=1000.0", "-p", "lockstep_min_subscribers:=2"],  # controller, monitor
                        logs / f"{tag}_plant.log", env))

@@ -89,6 +89,7 @@ class ControllerNode(Node):
         self.recent_solves: list[float] = []
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.previewed = 0  # solves that had a preview covering their horizon
+        self.fallbacks = 0  # solves on the last setpoint message (no preview covered the sample)
         self.setpoint = 0.0
         self.sent_for: int = -1  # period index the last command was computed for
         self.epoch: int | None = None  # the plant's stamp at simulated time 0 [ns]
@@ -175,6 +176,7 @@ class ControllerNode(Node):
         """
         held = self.setpoint
         if self.preview is None or self.epoch is None:
+            self.fallbacks += 1
             return lambda tau: held
         stamp, dt, values = self.preview
         t0 = (stamp - self.epoch) / 1e9  # the preview's first point in simulated time
@@ -192,6 +194,7 @@ class ControllerNode(Node):
         if t0 <= t_now + 1e-9 <= t_end + 2e-9:
             now = at(t_now)
             return lambda tau: now
+        self.fallbacks += 1
         return lambda tau: held
 
     def on_state(self, msg: PlantState) -> None:
@@ -257,7 +260,8 @@ class ControllerNode(Node):
         self.pub.publish(out)
 
     def stop(self) -> None:
-        self.get_logger().info(f"{self.solves} commands ({self.previewed} with a preview); "
+        self.get_logger().info(f"{self.solves} commands ({self.previewed} with a preview covering the horizon, "
+                               f"{self.fallbacks} on the last setpoint message); "
                                f"worst solve {self.ctrl.worst_solve_time * 1e3:.2f} ms")
 
 

@@ -135,6 +135,7 @@ class SetpointNode(Node):
             raise ValueError(f"preview_horizon = {self.preview_horizon!r} is out of range: allowed [0, 10] [s]")
         if not 0.0 < self.preview_interval <= 1.0:
             raise ValueError(f"preview_interval = {self.preview_interval!r} is out of range: allowed (0, 1] [s]")
+        self.grid: dict[int, float] = {}  # preview grid index -> profile value [N*m]
         self.pub_preview = self.create_publisher(TorquePreview, "/cvt/torque_preview", LATEST_QOS) \
             if self.preview_horizon > 0 else None
         rate = float(g("publish_rate_hz"))
@@ -186,7 +187,14 @@ class SetpointNode(Node):
             msg = TorquePreview()
             msg.header.stamp = stamp_from_ns(now_ns - round((t - first * dt) * 1e9))
             msg.interval = dt
-            msg.torque = [float(self.profile((first + i) * dt)) for i in range(n)]
+            # Consecutive previews share all but their newest points: each grid point
+            # is evaluated once (a drive cycle's profile is not free at 100 Hz).
+            for i in [i for i in self.grid if i < first]:
+                del self.grid[i]
+            for i in range(first, first + n):
+                if i not in self.grid:
+                    self.grid[i] = float(self.profile(i * dt))
+            msg.torque = [self.grid[i] for i in range(first, first + n)]
             self.pub_preview.publish(msg)
 
 
