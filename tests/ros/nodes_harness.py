@@ -89,6 +89,11 @@ class Nodes:
         return (self.tmp / f"{name}.log").read_text(errors="replace")
 
 
+def stamp_ns(msg: Any) -> int:
+    """A message's header stamp in integer nanoseconds."""
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
 class Probe:
     """A test node: publishes setpoints, collects states and period reports."""
 
@@ -115,6 +120,20 @@ class Probe:
             rclpy.spin_once(self.node, timeout_sec=0.02)
             if time.monotonic() >= end:
                 return
+
+    def first_complete(self, states: int, sample_ns: int, cycles: int) -> tuple[list[Any], list[Any]] | None:
+        """The first ``states`` samples (by stamp) and ``cycles`` reports, if every one has come.
+
+        By stamp, not arrival: a sample resent to a reader that was still matching
+        comes late; a gap means one is still to come, never that it may be skipped.
+        """
+        got = sorted(self.states, key=stamp_ns)[:states]
+        reports = sorted(self.cycles, key=lambda c: c.period_index)[:cycles]
+        if [stamp_ns(m) for m in got] != [k * sample_ns for k in range(states)]:
+            return None
+        if [c.period_index for c in reports] != list(range(cycles)):
+            return None
+        return got, reports
 
     def close(self) -> None:
         self.node.destroy_node()

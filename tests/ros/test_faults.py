@@ -262,19 +262,22 @@ def _faulty_lockstep(nodes: Nodes, name: str) -> tuple[list[Any], list[Any]]:
         nodes.start("controller", "-p", "use_sim_time:=true")
         assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)
         probe.publish_setpoint(600.0, 0.5)
+        # Paced at twice real time: the Python probe then keeps up on a loaded machine;
+        # as fast as possible it can fall more than its reader's depth behind and lose samples.
         nodes.start("plant", "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=200.0",
+                    "-p", "real_time_factor:=2.0",
                     "-p", "lockstep_min_subscribers:=2", "-p", "fault_angle_noise:=0.001",
                     "-p", "fault_speed_noise:=0.01", "-p", "fault_encoder_counts:=4096",
                     "-p", "fault_drop_probability:=0.3", "-p", "fault_command_delay:=0.1", "-p", "fault_seed:=7")
-        assert probe.spin_until(lambda: len(probe.cycles) >= 40 and len(probe.states) >= 400, 60.0), \
-            nodes.log("plant")[-1000:]
-        probe.spin_until(lambda: False, 0.5)  # early samples a reader still matching asked again for
-        nodes.close()
-        # By stamp, not arrival: a resent early sample arrives after later ones.
-        by_stamp = lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)
-        return sorted(probe.states, key=by_stamp)[:400], sorted(probe.cycles, key=lambda c: c.period_index)[:40]
+        assert probe.spin_until(lambda: probe.first_complete(400, 5_000_000, 40) is not None, 60.0), (
+            len(probe.states), len(probe.cycles), nodes.log("plant")[-1000:])
+        got = probe.first_complete(400, 5_000_000, 40)
+        assert got is not None
     finally:
+        codes = nodes.close()
         probe.close()
+    assert all(c == 0 for c in codes.values()), codes
+    return got
 
 
 def test_injected_faults_repeat_with_the_seed(nodes: Nodes, ros: None) -> None:
@@ -290,7 +293,7 @@ def test_injected_faults_repeat_with_the_seed(nodes: Nodes, ros: None) -> None:
     b = {(s.header.stamp.sec, s.header.stamp.nanosec): key(s) for s in sb}
     common = set(a) & set(b)
     differ = sorted(k for k in common if a[k] != b[k])
-    assert len(common) >= 380 and not differ, (len(common), differ[:3], [(a[k], b[k]) for k in differ[:2]])
+    assert len(common) == 400 and not differ, (len(common), differ[:3], [(a[k], b[k]) for k in differ[:2]])
     # Encoder quantization: every published angle is a whole number of counts.
     step = 2 * math.pi / 4096
     angles = np.array([[s.flywheel_angle, s.spring_input_angle, s.output_angle] for s in sa])

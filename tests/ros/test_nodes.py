@@ -166,17 +166,18 @@ def _lockstep_run(nodes: Nodes, name: str, periods: int) -> np.ndarray:
     nodes.start("controller", "-p", "use_sim_time:=true")
     _wait_subscribers(probe)
     probe.publish_setpoint(600.0, 0.5)
+    # Paced at twice real time so that the Python probe keeps up (it has no say in lockstep).
     nodes.start("plant", "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=100.0",
-                "-p", "lockstep_min_subscribers:=2")  # the controller and this probe
+                "-p", "real_time_factor:=2.0", "-p", "lockstep_min_subscribers:=2")  # the controller and this probe
     # Reports and samples are separate topics: wait for both, in full.
-    ok = probe.spin_until(lambda: len(probe.cycles) >= periods and len(probe.states) >= periods * 5, 60.0)
+    ok = probe.spin_until(lambda: probe.first_complete(periods * 5, 10_000_000, periods) is not None, 60.0)
     assert ok, f"{len(probe.cycles)} periods: " + nodes.log("plant")[-800:] + nodes.log("controller")[-800:]
     codes = nodes.close()
     assert all(c == 0 for c in codes.values()), codes
-    # By stamp, not arrival: a sample resent to a reader that was still matching comes late.
-    states = sorted(probe.states, key=lambda s: (s.header.stamp.sec, s.header.stamp.nanosec))
+    got = probe.first_complete(periods * 5, 10_000_000, periods)
+    assert got is not None
     rows = [(s.header.stamp.sec, s.header.stamp.nanosec, s.mode, s.flywheel_speed, s.output_speed,
-             s.spring_torque, s.deflection) for s in states[: periods * 5]]
+             s.spring_torque, s.deflection) for s in got[0]]
     probe.close()
     return np.array(rows, dtype=float)
 
@@ -184,12 +185,8 @@ def _lockstep_run(nodes: Nodes, name: str, periods: int) -> np.ndarray:
 def test_two_lockstep_runs_are_identical(nodes: Nodes, ros: None) -> None:
     a = _lockstep_run(nodes, "probe_lockstep_a", 30)
     b = _lockstep_run(nodes, "probe_lockstep_b", 30)
-    # The probe's own discovery may miss a first sample or two; compare by stamp.
-    ra = {(r[0], r[1]): r for r in a}
-    rb = {(r[0], r[1]): r for r in b}
-    common = sorted(set(ra) & set(rb))
-    assert len(common) >= 145
-    assert all(np.array_equal(ra[k], rb[k]) for k in common)
+    # Both hold the first 150 samples, every one: they must agree bit for bit.
+    assert np.array_equal(a, b)
     assert np.max(a[:, 5]) > 500.0  # the controller did drive the spring
 
 
