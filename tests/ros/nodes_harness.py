@@ -121,6 +121,20 @@ class Probe:
             if time.monotonic() >= end:
                 return
 
+    def call(self, client: Any, request: Any, attempts: int = 3, timeout: float = 5.0) -> Any:
+        """A service call's response, asked again if none comes within ``timeout`` [s].
+
+        Only for requests that may be repeated. wait_for_service can return before the
+        server's response writer has matched our response reader; a response sent
+        then is lost (the DDS service discovery race, ros2/ros2#1253).
+        """
+        for _ in range(attempts):
+            fut = client.call_async(request)
+            if self.spin_until(fut.done, timeout):
+                return fut.result()
+            client.remove_pending_request(fut)
+        raise AssertionError(f"no response from {client.service_name} in {attempts} attempts of {timeout} s")
+
     def first_complete(self, states: int, sample_ns: int, cycles: int) -> tuple[list[Any], list[Any]] | None:
         """The first ``states`` samples (by stamp) and ``cycles`` reports, if every one has come.
 

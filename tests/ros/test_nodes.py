@@ -47,8 +47,7 @@ def _from_rest(probe: Probe, ref: float, n: int, timeout: float = 30.0) -> list[
     _driven_periods(probe, ref, 3)
     client = probe.node.create_client(Trigger, "/cvt/reset")
     assert client.wait_for_service(timeout_sec=10.0)
-    fut = client.call_async(Trigger.Request())
-    assert probe.spin_until(fut.done, 10.0) and fut.result().success
+    assert probe.call(client, Trigger.Request()).success  # a repeated reset: after_reset() takes the last
 
     def after_reset() -> list[Any]:
         zero = [i for i, c in enumerate(probe.cycles) if c.period_index == 0]
@@ -146,9 +145,7 @@ def test_invalid_parameter_change_is_refused(nodes: Nodes, probe: Probe) -> None
 
     def set_param(name: str, value: float) -> Any:
         req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-        fut = client.call_async(req)
-        probe.spin_until(fut.done, 10.0)
-        return fut.result().results[0]
+        return probe.call(client, req).results[0]
 
     bad = set_param("spring_rate", -5.0)  # refused by the descriptor's range (rclpy's message)
     assert not bad.successful and "spring_rate" in bad.reason and "range" in bad.reason
