@@ -118,12 +118,19 @@ def test_over_the_link_tracks_and_the_watchdog_guards_a_cut(hosts: TwoHosts) -> 
 
 
 @needs_netns
-def test_with_5ms_delay_and_1_percent_loss_the_loop_still_tracks(hosts: TwoHosts) -> None:
-    up = subprocess.run([TWO_HOST, "up", "--delay", "5ms", "--loss", "1%"], capture_output=True, text=True,
+@pytest.mark.parametrize("loss", ["1%", "5%"])
+def test_with_5ms_delay_and_packet_loss_the_loop_still_tracks(hosts: TwoHosts, loss: str) -> None:
+    up = subprocess.run([TWO_HOST, "up", "--delay", "5ms", "--loss", loss], capture_output=True, text=True,
                         timeout=30)
     assert up.returncode == 0, up.stderr
     _run_loop(hosts)
     # 5 ms each way is a tenth of a period: the command still lands before its
-    # boundary; a lost packet is resent (reliable QoS) well within the period.
+    # boundary. A lost state sample or command is not waited for (best-effort
+    # readers on the control path): the controller answers the period's next
+    # sample, the plant keeps the last command for a period. A reliable reader
+    # would hold every later sample until the resend, seconds later, and the
+    # watchdog would trip.
     mean = _steady_mean(hosts, 40)
+    window = [x for x in hosts.after_reset() if x["ref"] == 600.0][10:50]
+    assert not any(x["wd"] for x in window), [x["i"] for x in window if x["wd"]]
     assert abs(mean - 600.0) <= 0.03 * 600.0, mean

@@ -23,6 +23,16 @@ LOCKSTEP_STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=Rel
 # Commands and setpoints: reliable; the plant and controller use the latest, a
 # recorder that falls behind a little still gets every one.
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# The real-time control path's readers (the controller's state and preview, the
+# plant's commands): best effort. A reliable reader delivers in order, so one
+# lost packet holds back every later sample until the writer resends it, which
+# DDS does at its heartbeat (Fast DDS: 3 s): on a lossy link the loop would stop
+# for seconds. A late sample is worth nothing here (the plant refuses a stale
+# command); the next comes one sample or period later. The writers stay reliable,
+# so a recorder (reliable reader) still gets every message. Lockstep, where
+# nothing may be lost and time waits, keeps reliable readers.
+REALTIME_CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                                  reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 # Where only the newest value matters to the reader (the controller's setpoint).
 LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 # State that a late joiner needs (the run's parameters): the last one, kept for it.

@@ -47,6 +47,7 @@ from ..model.switching import ActuatorLimits, AdaptivePeriod
 from .common import (
     COMMAND_QOS,
     LATEST_QOS,
+    REALTIME_CONTROL_QOS,
     STREAM_QOS,
     RateLimitedLog,
     accepted,
@@ -98,9 +99,14 @@ class ControllerNode(Node):
         self.pub = self.create_publisher(PwmCommandMsg, "/cvt/pwm_cmd", COMMAND_QOS)
         # The state first (the executor serves subscriptions in creation order), and
         # only the latest setpoint kept: a flood of setpoints never delays a command.
-        self.create_subscription(PlantState, "/cvt/state", self.on_state, STREAM_QOS)
+        # On simulated time (lockstep) every state and preview must arrive; in real
+        # time a lost one must not stall the ones behind it. Setpoints are events
+        # (one may be published once): reliable either way.
+        control = STREAM_QOS if self.sim_time else REALTIME_CONTROL_QOS
+        self.create_subscription(PlantState, "/cvt/state", self.on_state, control)
         self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
-        self.create_subscription(TorquePreview, "/cvt/torque_preview", self.on_preview, LATEST_QOS)
+        self.create_subscription(TorquePreview, "/cvt/torque_preview", self.on_preview,
+                                 LATEST_QOS if self.sim_time else REALTIME_CONTROL_QOS)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         check_unknown_overrides(self)
         s = self.ctrl.settings

@@ -55,6 +55,7 @@ from .common import (
     COMMAND_QOS,
     LATCHED_QOS,
     LOCKSTEP_STREAM_QOS,
+    REALTIME_CONTROL_QOS,
     STREAM_QOS,
     RateLimitedLog,
     accepted,
@@ -198,7 +199,8 @@ class PlantNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", stream) if mode == "lockstep" else None
         # The run's parameters, latched: recorders keep them, replay --resimulate uses them.
         self.pub_params = self.create_publisher(String, "/cvt/parameters", LATCHED_QOS)
-        self.create_subscription(PwmCommandMsg, "/cvt/pwm_cmd", self.on_command, COMMAND_QOS)
+        self.create_subscription(PwmCommandMsg, "/cvt/pwm_cmd", self.on_command,
+                                 COMMAND_QOS if mode == "lockstep" else REALTIME_CONTROL_QOS)
         self.create_service(Trigger, "/cvt/reset", self.on_reset)
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
