@@ -197,7 +197,14 @@ print(count / (time.monotonic() - start))
 """
 
 
-def test_setpoint_flood_at_10_khz_does_not_hold_the_loop_back(nodes: Nodes, probe: Probe) -> None:
+def test_setpoint_flood_at_10_khz_does_not_hold_the_loop_back(nodes: Nodes, probe: Probe,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    # Over UDP (plant, controller, flooder). Over Fast DDS's shared-memory transport
+    # the flood at times stalls delivery on the control path for 250-350 ms, in
+    # either direction, about 3.7 s into the run: about one run in six failed here
+    # (with the earlier reliable readers too), 0 of 32 over UDP. The plant published on time and
+    # the controller answered at once: the delay was in delivery (see the README).
+    monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
     nodes.start("controller")
     nodes.start("plant", "-p", "publish_rate_hz:=200.0")
     assert _driven(probe, 600.0, 5)
