@@ -127,10 +127,21 @@ def test_with_5ms_delay_and_packet_loss_the_loop_still_tracks(hosts: TwoHosts, l
     # 5 ms each way is a tenth of a period: the command still lands before its
     # boundary. A lost state sample or command is not waited for (best-effort
     # readers on the control path): the controller answers the period's next
-    # sample, the plant keeps the last command for a period. A reliable reader
-    # would hold every later sample until the resend, seconds later, and the
-    # watchdog would trip.
+    # sample, the plant keeps the last command for a period. Two commands lost
+    # in a row trip the watchdog (3 periods since the last one) for a period, as
+    # they should: at 5 % loss that is expected in about one window in ten. A
+    # reliable reader held every later sample until the resend, seconds later:
+    # the watchdog then held for some 50 periods.
     mean = _steady_mean(hosts, 40)
-    window = [x for x in hosts.after_reset() if x["ref"] == 600.0][10:50]
-    assert not any(x["wd"] for x in window), [x["i"] for x in window if x["wd"]]
+    # Every period from the tenth driven one on, whatever it ran: a period under the
+    # watchdog runs no reference, so filtering on the reference would hide it.
+    after = hosts.after_reset()
+    first = [k for k, x in enumerate(after) if x["ref"] == 600.0][10]
+    window = after[first:first + 40]
+    longest = run = 0
+    for x in window:
+        run = run + 1 if x["wd"] else 0
+        longest = max(longest, run)
+    # Three flagged in a row need four commands lost in a row (5 %: p ~ 2.5e-4 per window).
+    assert len(window) == 40 and longest <= 2, [x["i"] for x in window if x["wd"]]
     assert abs(mean - 600.0) <= 0.03 * 600.0, mean
