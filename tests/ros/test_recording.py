@@ -190,17 +190,16 @@ def test_replay_reproduces_sequence_and_timing(run60: dict[str, Any], nodes: Nod
     rec = [(t, m) for t, m in rec if t - first <= 5e9]
     rec_stamps = [stamp(deserialize_message(m.data, PlantState)) for _, m in rec]
     assert [s for _, s in got] == rec_stamps  # the same messages, in the same order
-    arrival = np.array([a for a, _ in got]) - got[0][0]
+    published = np.array([a for a, _ in got]) - got[0][0]
     logged = (np.array([t for t, _ in rec]) - rec[0][0]) / 1e9
-    lag = arrival - logged
-    # Replay sleeps to absolute deadlines from its start; what is left is wake-up and
-    # transport latency (well under 1 ms typically, a few ms on this loaded 2-core VM).
+    lag = published - logged
+    # Replay sleeps to absolute deadlines from its start; what is left is its own
+    # wake-up lateness (well under 1 ms typically, a few ms on this loaded 2-core VM).
     # 20 ms over 5 s bounds a wrong rate (1 % would be 50 ms) and lost timing.
     assert np.max(np.abs(lag)) < 0.020, np.max(np.abs(lag))
-    # Jitter about the rate: log times are the recorder's system clock, arrivals the
-    # monotonic clock, and on this VM the two have once run 0.2 % apart over the
-    # recording's first seconds (a lag growing evenly to 12 ms). The rate is held
-    # to 0.5 % and the jitter around it to 10 ms at p99.
+    # The rate is held to 0.5 % and the jitter around it to 10 ms at p99. (A replay
+    # that parsed each message's QoS YAML, 0.5 ms a message, fell up to 40 ms behind
+    # the burst a recording starts with: p99 12-32 ms. Now 0.1-0.4 ms here.)
     slope, icept = np.polyfit(logged, lag, 1)
     resid = lag - (slope * logged + icept)
     assert abs(slope) < 0.005 and np.percentile(np.abs(resid), 99) < 0.010, \

@@ -52,13 +52,19 @@ def _qos(channel: Channel) -> list[dict[str, Any]]:
 
 
 def raw_messages(bag: str | Path, topics: set[str] | None = None) -> Iterator[RawMessage]:
-    """Every message in log-time order, undecoded."""
+    """Every message in log-time order, undecoded.
+
+    A channel's QoS list is parsed once and shared by its messages (do not modify it).
+    """
+    qos: dict[int, list[dict[str, Any]]] = {}  # parsing the YAML per message cost 0.5 ms each
     with mcap_file(bag).open("rb") as f:
         reader = make_reader(f)
         for schema, channel, msg in reader.iter_messages(topics=list(topics) if topics else None,
                                                          log_time_order=True):
+            if channel.id not in qos:
+                qos[channel.id] = _qos(channel)
             yield RawMessage(channel.topic, schema.name if schema else "", msg.data, msg.log_time,
-                             msg.publish_time, msg.sequence, _qos(channel))
+                             msg.publish_time, msg.sequence, qos[channel.id])
 
 
 def decoded_messages(bag: str | Path, topics: set[str] | None = None) -> Iterator[tuple[str, int, Any]]:

@@ -115,7 +115,7 @@ def make_node(opts: argparse.Namespace) -> Any:
 
         def play_once(self) -> None:
             first: int | None = None
-            wall0 = time.monotonic()
+            wall0: float | None = None
             offset_ns = round(opts.start_offset * 1e9)
             for m in raw_messages(opts.bag, self.topics):
                 if not self.running:
@@ -125,6 +125,10 @@ def make_node(opts: argparse.Namespace) -> Any:
                 rel_ns = m.log_time - first - offset_ns
                 if rel_ns < 0:
                     continue
+                if wall0 is None:
+                    # Time 0 is the first message played, once the bag is open and its
+                    # first chunk read: opening it is not part of the schedule.
+                    wall0 = time.monotonic() - rel_ns / 1e9 / opts.rate
                 if opts.duration is not None and rel_ns > opts.duration * 1e9:
                     return
                 delay = wall0 + rel_ns / 1e9 / opts.rate - time.monotonic()
