@@ -34,3 +34,21 @@ def test_on_time_beyond_period_and_unknown_actuator() -> None:
         PwmCommand(7, 0.0, 0.05)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="torque_reference"):
         PwmCommand(Actuator.BRAKE, 0.0, 0.05, math.nan)
+
+
+def test_command_gate_refuses_each_kind_of_bad_stamp_and_names_it() -> None:
+    from cvt_sim.model.faults import CommandGate
+
+    g = CommandGate()  # real time: 1 s ahead at most, 2 periods old at most
+    assert g.check(0.0, 5.0, 0.05) is None  # unstamped
+    assert g.check(4.96, 5.0, 0.05) is None
+    assert "ahead" in (g.check(6.5, 5.0, 0.05) or "")
+    assert "stale" in (g.check(4.8, 5.0, 0.05) or "")
+    assert "out of order" in (g.check(4.95, 5.0, 0.05) or "")  # older than the 4.96 passed
+    # Just after a reset: a command computed for the run before it (stamp before the
+    # new time origin) is refused, though it is well within two periods.
+    g.reset()
+    reason = g.check(-0.004, 0.01, 0.05)
+    assert reason is not None and "time origin" in reason and ">= 0 s" in reason
+    assert g.check(0.006, 0.01, 0.05) is None
+    assert "finite" in (g.check(math.nan, 0.01, 0.05) or "")

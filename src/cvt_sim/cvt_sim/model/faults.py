@@ -41,6 +41,10 @@ class CommandGate:
         if issued < now - self.stale_periods * period:
             return (f"header.stamp = {issued:.9f} s is stale: allowed at most {self.stale_periods:g} periods "
                     f"before the plant's time {now:.9f} s")
+        if issued < 0.0:
+            # Recent, but computed for the run before a reset or restart: aimed at a state that is gone.
+            return (f"header.stamp = {issued:.9f} s is before the plant's time origin: allowed >= 0 s "
+                    "(computed before the plant started or was reset)")
         if issued < self.last_issued:
             return (f"header.stamp = {issued:.9f} s is out of order: older than the last command "
                     f"({self.last_issued:.9f} s)")

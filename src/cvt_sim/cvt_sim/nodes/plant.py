@@ -239,7 +239,7 @@ class PlantNode(Node):
             reason = self.gate.check(issued, self.plant.time, self.plant.command.period)
             if reason is not None:
                 self.refused_commands += 1
-                kind = next((k for k in ("stale", "ahead", "order") if k in reason), "stamp")
+                kind = next((k for k in ("stale", "ahead", "order", "origin") if k in reason), "stamp")
                 self.log.warn(f"bad_stamp:{kind}", f"PWM command refused: {reason}")
                 return
             if self.faults.drop():
