@@ -21,6 +21,7 @@ rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launc
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
+from cvt_sim.bag.analyze import stamp_ns  # noqa: E402
 from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS  # noqa: E402
 from cvt_sim_interfaces.msg import CycleReport, PlantState  # noqa: E402
 
@@ -87,11 +88,6 @@ class Nodes:
 
     def log(self, name: str) -> str:
         return (self.tmp / f"{name}.log").read_text(errors="replace")
-
-
-def stamp_ns(msg: Any) -> int:
-    """A message's header stamp in integer nanoseconds."""
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
 class Probe:

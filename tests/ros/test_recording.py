@@ -31,6 +31,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
+from cvt_sim.bag.analyze import stamp_ns  # noqa: E402
 from cvt_sim.nodes.common import STREAM_QOS  # noqa: E402
 from cvt_sim_interfaces.msg import PlantState  # noqa: E402
 
@@ -38,10 +39,6 @@ SECONDS = 60.0
 STATE_FIELDS = ("mode", "period_index", "time_in_period", "flywheel_angle", "spring_input_angle", "output_angle",
                 "flywheel_speed", "spring_input_speed", "output_speed", "spring_torque", "damper_torque",
                 "energy_residual", "watchdog_trips")
-
-
-def stamp(m: Any) -> int:
-    return int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
 
 
 def published(log: str) -> tuple[int, int]:
@@ -80,7 +77,7 @@ def run60(ros: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[
         # Time 0 once controller, recorder and this probe all read /cvt/state: nothing is missed.
         n.start("plant", "-p", "realtime_min_subscribers:=3")
         assert hold(probe, lambda: len(probe.states) > 1 and
-                    stamp(probe.states[-1]) - stamp(probe.states[0]) >= SECONDS * 1e9, SECONDS + 60.0), \
+                    stamp_ns(probe.states[-1]) - stamp_ns(probe.states[0]) >= SECONDS * 1e9, SECONDS + 60.0), \
             n.log("plant")[-1000:]
         plant = n.procs.pop("plant")
         os.killpg(plant.pid, signal.SIGINT)
@@ -134,14 +131,14 @@ def test_rosbags_reads_every_message_as_published(run60: dict[str, Any]) -> None
     # An independent reader; our message types come from the definitions in the file.
     from rosbags.highlevel import AnyReader
 
-    received = {stamp(m): m for m in run60["states"]}
+    received = {stamp_ns(m): m for m in run60["states"]}
     recorded = {}
     joint = {}
     with AnyReader([run60["bag"]]) as reader:
         conns = [c for c in reader.connections if c.topic in ("/cvt/state", "/cvt/joint_states")]
         for conn, _, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, conn.msgtype)
-            (recorded if conn.topic == "/cvt/state" else joint)[stamp(m)] = m
+            (recorded if conn.topic == "/cvt/state" else joint)[stamp_ns(m)] = m
     common = set(received) & set(recorded)
     assert len(common) >= 0.99 * len(received) and len(common) >= SECONDS * 1000 * 0.99
     for k in common:
@@ -170,8 +167,10 @@ def test_analyze_reports_the_run(run60: dict[str, Any], tmp_path: Path) -> None:
 def test_replay_reproduces_sequence_and_timing(run60: dict[str, Any], nodes: Nodes, ros: None) -> None:
     node = Node("probe_replay")
     got: list[tuple[float, int]] = []
-    node.create_subscription(PlantState, "/replayed/state", lambda m: got.append((time.monotonic(), stamp(m))),
-                             STREAM_QOS)
+    # When each message was published (its DDS source timestamp, the replay's system
+    # clock, as the recorder's log times are): this probe's own wake-ups do not count.
+    node.create_subscription(PlantState, "/replayed/state",
+                             lambda m, info: got.append((info["source_timestamp"] / 1e9, stamp_ns(m))), STREAM_QOS)
     try:
         nodes.start("replay", argv=(str(run60["bag"]), "--topics", "/cvt/state", "--remap",
                                     "/cvt/state:=/replayed/state", "--duration", "5", "--wait-for-subscribers", "1"))
@@ -188,7 +187,7 @@ def test_replay_reproduces_sequence_and_timing(run60: dict[str, Any], nodes: Nod
     rec = [(m.log_time, m) for m in raw_messages(run60["bag"], {"/cvt/state"})]
     first = rec[0][0]
     rec = [(t, m) for t, m in rec if t - first <= 5e9]
-    rec_stamps = [stamp(deserialize_message(m.data, PlantState)) for _, m in rec]
+    rec_stamps = [stamp_ns(deserialize_message(m.data, PlantState)) for _, m in rec]
     assert [s for _, s in got] == rec_stamps  # the same messages, in the same order
     published = np.array([a for a, _ in got]) - got[0][0]
     logged = (np.array([t for t, _ in rec]) - rec[0][0]) / 1e9

@@ -40,6 +40,7 @@ from std_msgs.msg import Float64
 from cvt_sim_interfaces.msg import PlantState, TorquePreview
 from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
+from ..bag.analyze import stamp_ns
 from ..model import Plant, PwmCommand
 from ..model.predictive import PredictiveSettings
 from ..model.strategy import ControllerSettings, PeriodMode, PwmController, Reference, Strategy, parse_enum
@@ -167,7 +168,7 @@ class ControllerNode(Node):
                           f"in [-{cap:g}, {cap:g}] N*m (max_spring_torque), got interval {msg.interval!r}, "
                           f"{len(values)} points")
             return
-        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        stamp = stamp_ns(msg)
         self.preview = (stamp, float(msg.interval), np.array(values))
 
     def reference(self, t_now: float, t_next: float, horizon: float) -> Reference:
@@ -205,7 +206,7 @@ class ControllerNode(Node):
 
     def on_state(self, msg: PlantState) -> None:
         k = int(msg.period_index)
-        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        stamp = stamp_ns(msg)
         # The plant's time origin: stamp less its simulated time. A reset or a
         # restarted plant moves it (or sends the period index back): it runs no
         # command of ours now.

@@ -48,6 +48,7 @@ from std_srvs.srv import Trigger
 from cvt_sim_interfaces.msg import CycleReport, PlantState
 from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
+from ..bag.analyze import stamp_ns
 from ..model import Actuator, Plant, PwmCommand, roadload
 from ..model.faults import CommandGate, Faults, FaultSettings
 from ..model.plant import PeriodReport, Samples
@@ -233,7 +234,7 @@ class PlantNode(Node):
             self.log.warn("bad_command:period", f"PWM command refused: period = {cmd.period!r} is out of range: "
                           f"allowed [{self.sample_ns / 1e9!r}, 10] [s] in lockstep (at least one sample interval)")
             return
-        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        stamp = stamp_ns(msg)
         with self.cond:
             issued = (stamp - self.epoch_ns) / 1e9 if stamp else 0.0  # simulated time it was computed at
             reason = self.gate.check(issued, self.plant.time, self.plant.command.period)
