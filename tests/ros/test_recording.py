@@ -258,7 +258,8 @@ def test_resimulating_a_lockstep_recording_is_identical(nodes: Nodes, probe: Pro
         assert p.wait(timeout=30) == 0, nodes.log(name)[-2000:]
     r = subprocess.run([exe("replay"), str(tmp_path / "lock"), "--resimulate", "--json"], capture_output=True,
                        text=True, timeout=300)
-    assert r.returncode == 0, r.stdout + r.stderr
+    # On failure, what each node saw: the recorder's counts per topic, the plant's shutdown.
+    assert r.returncode == 0, r.stdout + r.stderr + nodes.log("recorder")[-1500:] + nodes.log("plant")[-1500:]
     c = json.loads(r.stdout)
     assert c["clock_mode"] == "lockstep" and c["identical"] and c["periods"] >= 50, c
 

@@ -587,12 +587,18 @@ class PlantNode(Node):
         return m
 
     def wait_acked(self, timeout: float) -> bool:
-        """Until every reliable reader has acknowledged what was published (or the timeout) [s]."""
+        """Until every reliable reader has acknowledged what was published (or the timeout) [s].
+
+        The parameters too: a recorder that joined before the plant may have dropped the
+        latched sample (it arrived before the reader knew the writer) and gets it only on
+        resend; a short run must not end before that, or the bag cannot be resimulated.
+        """
         from rclpy.duration import Duration
 
         end = time.monotonic() + timeout
         ok = True
-        for pub in (self.pub_joint, self.pub_torque, self.pub_state, self.pub_cycle, self.pub_clock):
+        for pub in (self.pub_params, self.pub_joint, self.pub_torque, self.pub_state, self.pub_cycle,
+                    self.pub_clock):
             if pub is not None:
                 ok &= pub.wait_for_all_acked(Duration(nanoseconds=max(int((end - time.monotonic()) * 1e9), 0)))
         return ok

@@ -58,7 +58,10 @@ def qos_dict(profile: Any) -> dict[str, Any]:
 
 # cvt_sim's own topics, subscribed from the start so that nothing published
 # before the next discovery poll is missed (others are found by polling).
+# The parameters first: a plant matches a recorder's readers in the order they
+# were announced, and starts a lockstep run once its /cvt/state reader is matched.
 KNOWN_TOPICS = {
+    "/cvt/parameters": ("std_msgs/msg/String", True),
     "/cvt/joint_states": ("sensor_msgs/msg/JointState", False),
     "/cvt/spring_torque": ("std_msgs/msg/Float64", False),
     "/cvt/state": ("cvt_sim_interfaces/msg/PlantState", False),
@@ -66,7 +69,6 @@ KNOWN_TOPICS = {
     "/cvt/pwm_cmd": ("cvt_sim_interfaces/msg/PwmCommand", False),
     "/cvt/torque_setpoint": ("std_msgs/msg/Float64", False),
     "/cvt/torque_preview": ("cvt_sim_interfaces/msg/TorquePreview", False),
-    "/cvt/parameters": ("std_msgs/msg/String", True),
     "/clock": ("rosgraph_msgs/msg/Clock", False),
 }
 
