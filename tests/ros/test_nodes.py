@@ -193,14 +193,12 @@ def test_bad_startup_parameters_fail_clearly(tmp_path: Path) -> None:
     assert r.returncode != 0 and "clock_mode = 'sundial' is not allowed" in (r.stdout + r.stderr)
 
 
-def test_predictive_strategy_in_lockstep_adapts_its_period_and_keeps_its_limits(nodes: Nodes, ros: None) -> None:
-    # A moving car (road load) and a sine setpoint with its preview: the predictive
-    # controller shortens the period as the output speeds up, and every on-time is
-    # 0 or at least the dwell.
+def _predictive_run(nodes: Nodes, name: str) -> tuple[Probe, str]:
+    """A moving car (road load) and a sine setpoint with its preview, predictive, lockstep, to 1.5 s."""
     from ament_index_python.packages import get_package_share_directory
 
     road = str(Path(get_package_share_directory("cvt_sim")) / "config" / "road_load.yaml")
-    probe = Probe("probe_predictive")
+    probe = Probe(name)
     sim = ("-p", "use_sim_time:=true")
     nodes.start("setpoint", "--params-file", road, *sim, "-p", "profile:=sine", "-p", "offset:=400.0",
                 "-p", "amplitude:=200.0", "-p", "frequency:=1.0", "-p", "publish_rate_hz:=100.0")
@@ -212,19 +210,34 @@ def test_predictive_strategy_in_lockstep_adapts_its_period_and_keeps_its_limits(
     assert ok, nodes.log("plant")[-800:] + nodes.log("controller")[-800:]
     codes = nodes.close()
     assert all(c == 0 for c in codes.values()), codes
+    return probe, nodes.log("controller")  # its summary: written as it stopped
+
+
+def test_predictive_strategy_in_lockstep_adapts_its_period_and_keeps_its_limits(nodes: Nodes, ros: None) -> None:
+    # The predictive controller shortens the period as the output speeds up, and
+    # every on-time is 0 or at least the dwell.
+    probe, log = _predictive_run(nodes, "probe_predictive")
     driven = [c for c in probe.cycles if c.actuator != 0]
     assert driven and all(c.on_time == 0.0 or c.on_time >= 1e-4 - 1e-15 for c in driven)
     assert min(c.period for c in driven) < 0.05 <= max(c.period for c in probe.cycles) + 1e-12
     assert all(0.01 - 1e-12 <= c.period <= 0.05 + 1e-12 for c in driven)
     # The preview was used, and the spring torque followed the sine within 15 % of its
     # 400 N*m swing (the threshold rule at 20 Hz: about 80 N*m RMS).
-    log = nodes.log("controller")
     assert "with a preview" in log and " 0 with a preview" not in log, log[-600:]
     late = [c for c in driven if c.period_start > 0.5]
     assert np.mean([c.rms_error for c in late]) < 60.0, [round(c.rms_error) for c in late]
     assert np.all(np.isfinite([s.spring_torque for s in probe.states]))
     assert probe.states[-1].vehicle_speed > 0.0 and 0.0 < probe.states[-1].flywheel_state_of_charge < 1.0
+    # A second run, its previews arriving whenever its scheduling let them, is the
+    # same bit for bit: the commands and the references they aimed at.
+    again, _ = _predictive_run(nodes, "probe_predictive_again")
+    row = lambda c: (c.period_index, c.period_start, c.period, c.actuator, c.on_time, c.torque_reference, c.mean_torque)
+    first = [row(c) for c in probe.cycles if c.period_start <= 1.5]
+    second = [row(c) for c in again.cycles if c.period_start <= 1.5]
+    assert len(first) > 40 and first == second, next(
+        (i, a, b) for i, (a, b) in enumerate(zip(first, second, strict=False)) if a != b) if first != second else None
     probe.close()
+    again.close()
 
 
 @pytest.mark.parametrize("args, text", [

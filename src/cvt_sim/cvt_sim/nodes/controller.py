@@ -23,6 +23,14 @@ in [``min_pwm_period``, ``max_pwm_period``]) or ``auto`` (adaptive for
 ``predictive`` only). A setpoint that is not finite or beyond the spring's
 capacity (``max_spring_torque``) is refused with a logged reason; the last
 valid one is kept.
+
+Previews are merged as they arrive (the last ``PREVIEW_KEEP`` seconds of
+points kept), so a controller behind its setpoint node still reads the
+reference at its own sample's time. On simulated time (lockstep) an answer
+whose reference the newest preview does not yet reach waits for one that
+does (at most ``PREVIEW_WAIT`` of wall time, and not again until a preview
+arrives): the reference, and so the run, is then the same however the
+setpoint node's scheduling went.
 """
 
 from __future__ import annotations
@@ -43,6 +51,7 @@ from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 from ..bag.analyze import stamp_ns
 from ..model import Plant, PwmCommand
 from ..model.predictive import PredictiveSettings
+from ..model.preview import Preview
 from ..model.strategy import ControllerSettings, PeriodMode, PwmController, Reference, Strategy, parse_enum
 from ..model.switching import ActuatorLimits, AdaptivePeriod
 from .common import (
@@ -58,6 +67,11 @@ from .common import (
     run_node,
     validate_changes,
 )
+
+PREVIEW_KEEP = 2.0  # [s] of points kept from earlier previews
+# [s] of wall time a lockstep answer waits for a preview reaching its reference: a
+# setpoint node started before the plant may take a few seconds to discover its /clock.
+PREVIEW_WAIT = 5.0
 
 STRATEGIES = tuple(str(m.value) for m in Strategy)
 PERIOD_MODES = tuple(str(m.value) for m in PeriodMode)
@@ -86,7 +100,12 @@ class ControllerNode(Node):
             self.declare_parameter(name, default, ParameterDescriptor(description=text, read_only=True))
         self.ctrl = PwmController(self._settings())
         self.model = Plant(self.params)
-        self.preview: tuple[int, float, np.ndarray] | None = None  # (first point's stamp [ns], interval [s], N*m)
+        self.preview: Preview | None = None  # merged: the newest and up to PREVIEW_KEEP before it
+        self.preview_length = 0.0  # the newest preview's span [s]
+        self.waiting: tuple[PlantState, float] | None = None  # lockstep: an answer held for a preview, since
+        self.backlog: list[PlantState] = []  # states that arrived meanwhile, answered in order after it
+        self.preview_waits = 0
+        self.preview_stalled = False  # a wait timed out: none again until a preview arrives
         self.solves = 0
         self.recent_solves: list[float] = []
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
@@ -108,6 +127,11 @@ class ControllerNode(Node):
         self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
         self.create_subscription(TorquePreview, "/cvt/torque_preview", self.on_preview,
                                  LATEST_QOS if self.sim_time else REALTIME_CONTROL_QOS)
+        if self.sim_time:
+            from rclpy.clock import Clock, ClockType
+
+            # Wall time: simulated time stands still while the plant waits for us.
+            self.create_timer(0.05, self.check_wait, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.add_on_set_parameters_callback(self.on_set_parameters)
         check_unknown_overrides(self)
         s = self.ctrl.settings
@@ -168,8 +192,12 @@ class ControllerNode(Node):
                           f"in [-{cap:g}, {cap:g}] N*m (max_spring_torque), got interval {msg.interval!r}, "
                           f"{len(values)} points")
             return
-        stamp = stamp_ns(msg)
-        self.preview = (stamp, float(msg.interval), np.array(values))
+        new = Preview(stamp_ns(msg), float(msg.interval), np.array(values, dtype=float))
+        self.preview_length = new.interval * (new.torque.size - 1)
+        self.preview = new if self.preview is None else self.preview.merged(new, PREVIEW_KEEP)
+        self.preview_stalled = False
+        if self.waiting is not None:
+            self.resume()
 
     def reference(self, t_now: float, t_next: float, horizon: float) -> Reference:
         """The reference from the next boundary (simulated time t_next [s]) on.
@@ -182,16 +210,14 @@ class ControllerNode(Node):
         simulated time), else the last setpoint received.
         """
         held = self.setpoint
-        if self.preview is None or self.epoch is None:
+        preview, epoch = self.preview, self.epoch
+        if preview is None or epoch is None:
             self.fallbacks += 1
             return lambda tau: held
-        stamp, dt, values = self.preview
-        t0 = (stamp - self.epoch) / 1e9  # the preview's first point in simulated time
-        times = t0 + dt * np.arange(values.size)
-        t_end = float(times[-1])
+        t0, t_end = preview.span(epoch)
 
         def at(t: float) -> float:
-            return float(np.interp(t, times, values))  # linear, the end values held beyond
+            return preview.at(t, epoch)
 
         if self.ctrl.settings.strategy is Strategy.PREDICTIVE and t0 <= t_next + 1e-9 <= t_end + 2e-9:
             # Past its last point the preview's last value holds (a setpoint node
@@ -204,7 +230,61 @@ class ControllerNode(Node):
         self.fallbacks += 1
         return lambda tau: held
 
+    def preview_behind(self, t_now: float, t_next: float, horizon: float) -> bool:
+        """Does the newest preview stop short of this answer's reference, where a later one would not?
+
+        A preview as long as the newest, made at the sample's time, would reach
+        it: the setpoint node is behind (simulated time has reached t_now, so it
+        will catch up). A preview too short for that is never waited for; the
+        first one is, where a node publishes previews.
+        """
+        if self.epoch is None or self.preview_stalled:
+            return False  # no sample yet, or the preview source has gone quiet
+        if self.preview is None:
+            # None yet: wait for it where there is a source (a setpoint node that
+            # starts its profile at the plant's first sample publishes it then).
+            return self.count_publishers("/cvt/torque_preview") > 0
+        need = t_next + horizon if self.ctrl.settings.strategy is Strategy.PREDICTIVE else t_now
+        _, t_end = self.preview.span(self.epoch)
+        return t_end + 1e-9 < need and self.preview_length >= need - t_now
+
+    def resume(self, *, forced: bool = False) -> None:
+        """Answer the held state (with what preview there is, if ``forced``), then those behind it."""
+        if self.waiting is None:
+            return
+        msg, _ = self.waiting
+        if not forced and self.preview_behind(*self._times(msg)):
+            return
+        self.waiting = None
+        queued, self.backlog = self.backlog, []
+        self.answer(msg)
+        for i, m in enumerate(queued):
+            self.on_state(m)
+            if self.waiting is not None:  # held again: the rest wait behind it
+                self.backlog = queued[i + 1:] + self.backlog
+                return
+
+    def check_wait(self) -> None:
+        if self.waiting is not None and time.monotonic() - self.waiting[1] > PREVIEW_WAIT:
+            t_now = self._times(self.waiting[0])[0]
+            span = (0.0, 0.0) if self.preview is None or self.epoch is None else self.preview.span(self.epoch)
+            self.log.warn("preview_wait", f"no torque preview reached the reference of the sample at {t_now:.3f} s "
+                          f"within {PREVIEW_WAIT:g} s of wall time (the last covers {span[0]:.3f}..{span[1]:.3f} "
+                          "s): answering with it, and waiting for none until a preview arrives")
+            self.preview_stalled = True
+            self.resume(forced=True)
+
+    def _times(self, msg: PlantState) -> tuple[float, float, float]:
+        """(sample time, next boundary, reference horizon) [s] of an answer to ``msg``."""
+        s = self.ctrl.settings
+        horizon = s.adaptive.max_period * (s.predictive.horizon if s.strategy is Strategy.PREDICTIVE else 1)
+        return (float(msg.period_start) + float(msg.time_in_period), float(msg.period_start) + self.current.period,
+                horizon)
+
     def on_state(self, msg: PlantState) -> None:
+        if self.waiting is not None:
+            self.backlog.append(msg)
+            return
         k = int(msg.period_index)
         stamp = stamp_ns(msg)
         # The plant's time origin: stamp less its simulated time. A reset or a
@@ -223,6 +303,16 @@ class ControllerNode(Node):
         self.epoch = epoch
         if k <= self.sent_for or msg.time_in_period > 0.5 * self.current.period:
             return  # answer each period once, early in it
+        if self.sim_time and self.preview_behind(*self._times(msg)):
+            self.preview_waits += 1
+            self.waiting = (msg, time.monotonic())
+            return
+        self.answer(msg)
+
+    def answer(self, msg: PlantState) -> None:
+        """The command for the period after the one ``msg`` is in: predicted, decided, published."""
+        k = int(msg.period_index)
+        t_now, t_next, horizon = self._times(msg)
         x = np.array([msg.flywheel_angle, msg.output_angle, msg.flywheel_speed, msg.output_speed,
                       msg.spring_input_angle])
         model = self.model
@@ -235,9 +325,7 @@ class ControllerNode(Node):
         model.advance_to(model.period_end)
         self.sent_for = k
         s = self.ctrl.settings
-        horizon = s.adaptive.max_period * (s.predictive.horizon if s.strategy is Strategy.PREDICTIVE else 1)
-        cmd = self.ctrl.decide(model, self.reference(t_now, float(msg.period_start) + self.current.period, horizon),
-                               self.params.pwm_period)
+        cmd = self.ctrl.decide(model, self.reference(t_now, t_next, horizon), self.params.pwm_period)
         self.solves += 1
         # Real time: a command must be ready before its boundary (lockstep waits for
         # it), so the adaptive period stays above 2.5 times the slowest recent solve,
@@ -268,7 +356,8 @@ class ControllerNode(Node):
 
     def stop(self) -> None:
         self.get_logger().info(f"{self.solves} commands ({self.previewed} with a preview covering the horizon, "
-                               f"{self.fallbacks} on the last setpoint message); "
+                               f"{self.fallbacks} on the last setpoint message, {self.preview_waits} waited "
+                               f"for a preview); "
                                f"worst solve {self.ctrl.worst_solve_time * 1e3:.2f} ms")
 
 
