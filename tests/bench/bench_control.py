@@ -164,7 +164,10 @@ def run_one(sc: BenchScenario, strategy: str, share: Path, env: dict[str, str], 
         spin_for(node, 0.1)
     spin_for(node, 0.5)  # the controller's copy, a steady-clock repeat later
     procs.append(start([*node_command("plant"), "--ros-args", *files, *over, "-p", "clock_mode:=lockstep",
-                        "-p", "publish_rate_hz:=1000.0", "-p", "lockstep_min_subscribers:=2"],  # controller, monitor
+                        "-p", "publish_rate_hz:=1000.0", "-p", "lockstep_min_subscribers:=2",  # controller, monitor
+                        # ...and the setpoint node, which reads no state: until it has
+                        # matched /clock its previews stop at simulated time 1.1 s.
+                        "-p", "lockstep_min_clock_subscribers:=2"],  # controller, setpoint
                        logs / f"{tag}_plant.log", env))
     wall0 = time.monotonic()
     limit = 60.0 + 20.0 * sc.duration

@@ -123,6 +123,9 @@ class PlantNode(Node):
         self.declare_parameter("lockstep_min_subscribers", 1, ParameterDescriptor(
             description="lockstep: start once /cvt/state has this many subscribers (controller, recorder...)",
             read_only=True))
+        self.declare_parameter("lockstep_min_clock_subscribers", 0, ParameterDescriptor(
+            description="lockstep: and once /clock has this many (nodes on simulated time that read no "
+                        "state, such as a setpoint node timed from simulated time 0)", read_only=True))
         self.declare_parameter("realtime_min_subscribers", 0, ParameterDescriptor(
             description="realtime: start once /cvt/state has this many subscribers (a recorder that must "
                         "see the first sample); 0 = at once", read_only=True))
@@ -424,12 +427,16 @@ class PlantNode(Node):
         # Nothing may be missed: start once a controller is matched both ways.
         waited = 0.0
         need = max(1, int(self.get_parameter("lockstep_min_subscribers").value))
+        need_clock = int(self.get_parameter("lockstep_min_clock_subscribers").value)
+        clock = self.pub_clock
         while self.running and not (self.count_publishers("/cvt/pwm_cmd") > 0
-                                    and self.pub_state.get_subscription_count() >= need):
+                                    and self.pub_state.get_subscription_count() >= need
+                                    and (clock is None or clock.get_subscription_count() >= need_clock)):
             time.sleep(0.05)
             waited += 0.05
             if abs(waited - 5.0) < 0.025 or waited % 30.0 < 0.05 < waited:
-                self.get_logger().info("lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd")
+                self.get_logger().info(f"lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd "
+                                       f"({need} readers of /cvt/state, {need_clock} of /clock)")
         wall0 = time.monotonic()
         delay_periods = self.faults.delay_periods(self.plant.command.period)
         while self.running and rclpy.ok():
