@@ -154,8 +154,13 @@ def test_analyze_reports_the_run(run60: dict[str, Any], tmp_path: Path) -> None:
     r = run_cli("analyze", str(run60["bag"]), "--out", str(tmp_path / "an"), "--json")
     assert r.returncode == 0, r.stderr
     rep = json.loads(r.stdout)
-    hold_phase = max(rep["phases"], key=lambda p: p["periods"])
-    assert hold_phase["setpoint"] == 600.0 and hold_phase["periods"] >= 1100
+    # The 600 N*m hold, one phase, or more where the watchdog released the switches
+    # (a starved controller on a loaded machine): those periods form phases of their own.
+    trips = (run60["tmp"] / "plant.log").read_text().count("watchdog: no command")
+    assert rep["timing"]["watchdog_trips"] == trips
+    held = [p for p in rep["phases"] if p["setpoint"] == 600.0]
+    assert 1 <= len(held) <= 1 + trips and sum(p["periods"] for p in held) >= 1100, rep["phases"]
+    hold_phase = max(held, key=lambda p: p["periods"])
     assert abs(hold_phase["mean_torque_error"]) < 0.05 * 600.0
     assert rep["timing"]["samples_missing"] == 0 and rep["timing"]["stamp_step_max_s"] == pytest.approx(1e-3)
     assert abs(rep["energy_balance"]["relative_residual"]) < 1e-9
