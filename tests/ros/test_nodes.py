@@ -250,3 +250,33 @@ def test_predictive_strategy_in_lockstep_adapts_its_period_and_keeps_its_limits(
 def test_bad_controller_parameters_fail_clearly(args: tuple[str, ...], text: str) -> None:
     r = subprocess.run([exe("controller"), "--ros-args", *args], capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and text in (r.stdout + r.stderr), r.stdout + r.stderr
+
+
+def test_setpoint_repeats_its_preview_while_simulated_time_stands_still(nodes: Nodes, ros: None) -> None:
+    # A lockstep plant waits for the controller, which may wait for a preview that
+    # was published before its reader matched (and so lost). The setpoint node must
+    # repeat it for a reader that joins while simulated time stands still.
+    import time
+
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+
+    from cvt_sim.nodes.common import LATEST_QOS
+    from cvt_sim_interfaces.msg import TorquePreview
+
+    probe = Probe("probe_preview_repeat")
+    clock = probe.node.create_publisher(Clock, "/clock", 10)
+    nodes.start("setpoint", "-p", "use_sim_time:=true", "-p", "start_with_plant:=false", "-p", "profile:=sine",
+                "-p", "offset:=400.0", "-p", "amplitude:=200.0", "-p", "frequency:=1.0")
+    assert probe.spin_until(lambda: clock.get_subscription_count() > 0, 20.0)
+    for _ in range(10):  # simulated time 2.0 s, then it stands still
+        clock.publish(Clock(clock=Time(sec=2)))
+        probe.spin_until(lambda: False, 0.1)
+    time.sleep(1.0)
+    got: list[Any] = []
+    probe.node.create_subscription(TorquePreview, "/cvt/torque_preview", got.append, LATEST_QOS)
+    assert probe.spin_until(lambda: bool(got), 5.0), nodes.log("setpoint")[-800:]
+    first = got[-1].header.stamp.sec + 1e-9 * got[-1].header.stamp.nanosec
+    # From 0.1 s before simulated time 2.0 s, a second ahead: the profile at the present.
+    assert first == pytest.approx(1.9, abs=1e-6) and len(got[-1].torque) == round(1.1 / 0.005) + 1
+    probe.close()

@@ -143,6 +143,7 @@ class SetpointNode(Node):
             raise ValueError(f"publish_rate_hz = {rate!r} is out of range: allowed (0, 1000] [Hz]")
         self.pub = self.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
         self.t0: float | None = None
+        self.last_tick_ns: int | None = None  # the clock at the last publish [ns]
         if bool(g("start_with_plant")):
             from cvt_sim_interfaces.msg import PlantState
 
@@ -158,23 +159,24 @@ class SetpointNode(Node):
         else:
             self.t0 = self.get_clock().now().nanoseconds / 1e9
             self.tick()
-            # On simulated time that has not started (no /clock yet) the timer below
-            # does not fire: repeat the first value on the steady clock meanwhile, so
-            # a controller started alongside has it before the plant's first sample.
-            self.pre_start = self.create_timer(0.1, self.tick_before_start,
-                                               clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        if bool(g("use_sim_time")):
+            # Simulated time stands still before /clock starts, and while a lockstep
+            # plant waits for the controller, which may itself wait for a preview
+            # published before its reader had matched this writer (and so lost): the
+            # timer below does not fire then. Repeat the last values on the steady
+            # clock meanwhile; they are the same values, so the run does not change.
+            self.create_timer(0.1, self.tick_if_still, clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(1.0 / rate, self.tick)
 
-    def tick_before_start(self) -> None:
-        if self.get_clock().now().nanoseconds == 0:
+    def tick_if_still(self) -> None:
+        if self.last_tick_ns is not None and self.get_clock().now().nanoseconds == self.last_tick_ns:
             self.tick()
-        else:
-            self.pre_start.cancel()
 
     def tick(self) -> None:
         if self.t0 is None:
             return
         now_ns = self.get_clock().now().nanoseconds
+        self.last_tick_ns = now_ns
         t = max(now_ns / 1e9 - self.t0, 0.0)
         self.pub.publish(Float64(data=float(self.profile(t))))
         if self.pub_preview is not None:
