@@ -8,6 +8,7 @@ must exit 0 on SIGINT; none may be left behind.
 from __future__ import annotations
 
 import subprocess
+import time
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,8 @@ pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_script
 from nodes_harness import Nodes, Probe, exe
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
+
+from cvt_sim.bag.analyze import stamp_ns
 
 
 def _driven_periods(probe: Probe, ref: float, n: int, timeout: float = 40.0) -> list[Any]:
@@ -126,11 +129,16 @@ def test_watchdog_fires_when_the_controller_dies(nodes: Nodes, probe: Probe) -> 
     _driven_periods(probe, 600.0, 10)
     assert not probe.states[-1].watchdog_active
     trips_before = probe.states[-1].watchdog_trips
+    seen = len(probe.states)
+    # Measured on the plant's stamps (its start on the system clock plus simulated
+    # time), not by what this probe had received: on a loaded machine it lags.
+    killed_ns = time.time_ns()
     nodes.kill("controller")
-    killed_at = len(probe.cycles)
     assert probe.spin_until(lambda: bool(probe.states) and probe.states[-1].watchdog_active, 10.0)
-    # Released within its timeout: at most 3 periods plus the one running, after the last command.
-    assert len(probe.cycles) - killed_at <= 5
+    released = next(st for st in probe.states[seen:] if st.watchdog_active)
+    # Released within its timeout after the last command: at most 3 periods plus the one running.
+    period = probe.cycles[-1].period
+    assert (stamp_ns(released) - killed_ns) / 1e9 <= 4 * period + 0.02, (stamp_ns(released) - killed_ns) / 1e9
     assert probe.states[-1].watchdog_trips == trips_before + 1
     probe.states.clear()
     probe.spin_until(lambda: len(probe.states) > 20, 5.0)
@@ -256,8 +264,6 @@ def test_setpoint_repeats_its_preview_while_simulated_time_stands_still(nodes: N
     # A lockstep plant waits for the controller, which may wait for a preview that
     # was published before its reader matched (and so lost). The setpoint node must
     # repeat it for a reader that joins while simulated time stands still.
-    import time
-
     from builtin_interfaces.msg import Time
     from rosgraph_msgs.msg import Clock
 
