@@ -616,9 +616,11 @@ class PlantNode(Node):
             self.cond.notify_all()
         self.thread.join(timeout=2.0)
         # What is still queued reaches its readers before we go. Acknowledgements come
-        # with DDS heartbeats (every few seconds): lockstep, whose keep-all queues may
-        # hold a reader's backlog, waits long enough for one.
-        limit = 8.0 if self.clock_mode == "lockstep" else 2.0
+        # with DDS heartbeats (Fast DDS: every 3 s), so both wait longer than one: a
+        # recorder behind on a loaded machine still gets the run's tail. Lockstep,
+        # whose keep-all queues may hold a reader's whole backlog, waits longer.
+        # (Only a reader that never answers, such as a killed one, costs the full wait.)
+        limit = 8.0 if self.clock_mode == "lockstep" else 4.0
         if not self.wait_acked(limit):
             self.get_logger().warning(f"shutdown: some samples were not acknowledged by every reader within "
                                       f"{limit:g} s")
