@@ -69,29 +69,16 @@ class Nodes:
     def __init__(self, tmp: Path) -> None:
         self.tmp = tmp
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
-        self.killable: set[int] = set()
 
-    def start(self, name: str, *ros_args: str, argv: tuple[str, ...] = (),
-              killable: bool = False) -> subprocess.Popen[bytes]:
-        """``killable``: to be SIGKILLed by ``kill``; it then talks over UDP only.
-
-        A SIGKILLed Fast DDS participant leaves its shared-memory port behind, and a
-        later participant that reuses the port can then miss data, more so on a
-        loaded machine (eProsima/Fast-DDS#5469, #2811): a later test's recorder got
-        a plant's parameters and no sample. Without shared memory it leaves nothing.
-        """
+    def start(self, name: str, *ros_args: str, argv: tuple[str, ...] = ()) -> subprocess.Popen[bytes]:
         log = (self.tmp / f"{name}.log").open("wb")
-        env = {**os.environ, "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"} if killable else None
         p = subprocess.Popen([exe(name), *argv, "--ros-args", *ros_args], stdout=log, stderr=subprocess.STDOUT,
-                             start_new_session=True, env=env)
+                             start_new_session=True)
         self.procs[name] = p
-        if killable:
-            self.killable.add(p.pid)
         return p
 
     def kill(self, name: str) -> None:
         p = self.procs.pop(name)
-        assert p.pid in self.killable, f"{name}: start it with killable=True (see start)"
         os.killpg(p.pid, signal.SIGKILL)
         p.wait(timeout=5)
         assert not group_alive(p.pid), f"{name}: a process of its group survived SIGKILL"

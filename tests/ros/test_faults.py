@@ -145,7 +145,7 @@ def test_bad_parameter_files_fail_clearly(tmp_path: Path) -> None:
 
 
 def test_controller_killed_and_restarted_resumes_tracking(nodes: Nodes, probe: Probe) -> None:
-    nodes.start("controller", killable=True)
+    nodes.start("controller")
     nodes.start("plant", "-p", "publish_rate_hz:=100.0")
     assert _driven(probe, 600.0, 10)
     nodes.kill("controller")

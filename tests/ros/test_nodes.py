@@ -122,7 +122,7 @@ def test_optimal_strategy_beats_the_threshold_rule(nodes: Nodes, probe: Probe) -
 
 
 def test_watchdog_fires_when_the_controller_dies(nodes: Nodes, probe: Probe) -> None:
-    nodes.start("controller", killable=True)
+    nodes.start("controller")
     _wait_subscribers(probe)
     probe.publish_setpoint(600.0, 0.3)
     nodes.start("plant", "-p", "publish_rate_hz:=100.0", "-p", "command_timeout_periods:=3")

@@ -234,7 +234,7 @@ def test_resimulating_the_realtime_recording(run60: dict[str, Any]) -> None:
 
 
 def test_hard_kill_leaves_a_readable_bag(nodes: Nodes, probe: Probe, tmp_path: Path) -> None:
-    nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=killed", killable=True)
+    nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=killed")
     nodes.start("plant", "-p", f"realtime_min_subscribers:={state_readers(probe)}")
     assert probe.spin_until(lambda: len(probe.states) >= 3000, 30.0)
     killed_at = time.monotonic()
