@@ -356,7 +356,6 @@ class PlantNode(Node):
             with self.lock:
                 self.epoch_ns = self.get_clock().now().nanoseconds  # simulated time 0 is now
                 self.publish_parameters()
-            self.wait_readers_matched()
         self._raise_priority()
         sample_s = self.sample_ns / 1e9
         start = time.monotonic()
@@ -438,7 +437,6 @@ class PlantNode(Node):
             if abs(waited - 5.0) < 0.025 or waited % 30.0 < 0.05 < waited:
                 self.get_logger().info(f"lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd "
                                        f"({need} readers of /cvt/state, {need_clock} of /clock)")
-        self.wait_readers_matched()
         wall0 = time.monotonic()
         delay_periods = self.faults.delay_periods(self.plant.command.period)
         while self.running and rclpy.ok():
@@ -594,20 +592,6 @@ class PlantNode(Node):
         m.flywheel_energy_change = r.stored_end.flywheel - r.stored_start.flywheel
         m.mode_changes = r.mode_changes
         return m
-
-    def wait_readers_matched(self, timeout: float = 5.0) -> None:
-        """Before the first sample: until every reader of the parameters has acknowledged them.
-
-        This plant counts a reader once its writer has matched it, but the reader's
-        node may not have matched the writer yet, and it drops what arrives before
-        (a recorder then missed the first period). A node that acknowledged the
-        parameters knows this node's writers: the streams' were announced first.
-        """
-        from rclpy.duration import Duration
-
-        if not self.pub_params.wait_for_all_acked(Duration(nanoseconds=int(timeout * 1e9))):
-            self.get_logger().warning(f"start: not every reader acknowledged the parameters within {timeout:g} s; "
-                                      "starting anyway")
 
     def wait_acked(self, timeout: float) -> bool:
         """Until every reliable reader has acknowledged what was published (or the timeout) [s].
