@@ -65,18 +65,6 @@ def hold(probe: Probe, cond: Any, timeout: float) -> bool:
     return False
 
 
-def state_readers(probe: Probe) -> int:
-    """Every reader of /cvt/state there is, once the recorder's is among them: what a plant must wait for.
-
-    Besides this test's nodes and probe, the module's run60 probe where that ran.
-    A fixed count let a slow recorder come up after the plant had started: a bag
-    without its first samples, or without any.
-    """
-    infos = lambda: probe.node.get_subscriptions_info_by_topic("/cvt/state")
-    assert probe.spin_until(lambda: any(i.node_name == "recorder" for i in infos()), 30.0)
-    return len(infos())
-
-
 @pytest.fixture(scope="module")
 def run60(ros: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     tmp = tmp_path_factory.mktemp("rec60")
@@ -235,7 +223,7 @@ def test_resimulating_the_realtime_recording(run60: dict[str, Any]) -> None:
 
 def test_hard_kill_leaves_a_readable_bag(nodes: Nodes, probe: Probe, tmp_path: Path) -> None:
     nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=killed")
-    nodes.start("plant", "-p", f"realtime_min_subscribers:={state_readers(probe)}")
+    nodes.start("plant", "-p", "realtime_min_subscribers:=2")  # the recorder and this probe
     assert probe.spin_until(lambda: len(probe.states) >= 3000, 30.0)
     killed_at = time.monotonic()
     arrivals_before = len(probe.states)
@@ -266,7 +254,7 @@ def test_resimulating_a_lockstep_recording_is_identical(nodes: Nodes, probe: Pro
     assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)
     probe.publish_setpoint(600.0, 0.5)
     nodes.start("plant", "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=200.0",
-                "-p", f"lockstep_min_subscribers:={state_readers(probe)}")
+                "-p", "lockstep_min_subscribers:=3")  # controller, recorder, this probe
     assert probe.spin_until(lambda: len(probe.cycles) >= 60, 60.0), nodes.log("plant")[-1000:]
     # The plant first (its last samples reach the recorder before it goes), the recorder last.
     for name in ("plant", "controller", "recorder"):
