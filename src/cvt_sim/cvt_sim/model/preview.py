@@ -45,8 +45,8 @@ class Preview:
 
     def span(self, epoch_ns: int) -> tuple[float, float]:
         """(first, last) point in simulated time [s]."""
-        t = self.times(epoch_ns)
-        return float(t[0]), float(t[-1])
+        base = (self.origin_ns - epoch_ns) / 1e9  # the same float operations as times()
+        return base + self.interval * self.first, base + self.interval * (self.first + self.torque.size - 1)
 
     def at(self, t: float, epoch_ns: int) -> float:
         """Linear between points; the end values hold beyond them [N*m]."""

@@ -214,10 +214,13 @@ class ControllerNode(Node):
         if preview is None or epoch is None:
             self.fallbacks += 1
             return lambda tau: held
-        t0, t_end = preview.span(epoch)
+        # The points' times once per answer: a predictive solve reads the reference
+        # at many instants.
+        times, values = preview.times(epoch), preview.torque
+        t0, t_end = float(times[0]), float(times[-1])
 
         def at(t: float) -> float:
-            return preview.at(t, epoch)
+            return float(np.interp(t, times, values))  # linear, the end values held beyond
 
         if self.ctrl.settings.strategy is Strategy.PREDICTIVE and t0 <= t_next + 1e-9 <= t_end + 2e-9:
             # Past its last point the preview's last value holds (a setpoint node
