@@ -41,7 +41,7 @@ def test_samples_at_arbitrary_times_are_exact() -> None:
     plant = Plant()
     cmd = PwmCommand(Actuator.CLUTCH, 0.0003, 0.05, 600.0)
     plant.set_command(cmd)
-    plant._apply_now(cmd)
+    plant.apply_at_boundary(cmd)
     times = np.sort(np.random.default_rng(0).uniform(0.0, 0.05, 50))
     s = plant.advance_to(0.05, times)
     ref, _ = simulate(Machine(), [0, 0, 2100.0, 0, 0], [("clutch", 0.0003, 0.05)], times, rtol=1e-12, atol=1e-14)

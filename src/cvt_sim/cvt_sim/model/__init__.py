@@ -14,9 +14,11 @@ from .control import optimal_on_time, threshold_on_time
 from .energy import EnergyLedger, StoredEnergy, stored_energy
 from .modes import MODE_DYNAMICS, Actuator, Dynamics, Mode, paper_matrices, system_matrix
 from .params import FIELDS, FieldSpec, Parameters, load_config, save_config
-from .plant import AdvanceResult, ModeChange, PeriodReport, Plant, Samples, sample_grid
+from .plant import AdvanceResult, Plant
 from .propagator import ModePropagator
+from .report import ModeChange, PeriodReport
 from .roadload import RoadLoad
+from .samples import Samples, sample_grid
 from .scenario import Scenario, load_scenario, parse_scenario
 from .strategy import ControllerSettings, PeriodMode, PwmController, Strategy
 from .switching import ActuatorLimits, AdaptivePeriod

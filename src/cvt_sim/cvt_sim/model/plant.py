@@ -6,54 +6,39 @@ form (:mod:`.propagator`); breakpoints are
 
 - PWM period boundaries, where a pending command takes effect;
 - commanded switch instants (period start + on-time), placed exactly;
-- state events, located by root finding on the exact solution: ratchet
-  release (HELD -> FREE, delta reaches 0), ratchet lock (FREE -> HELD, the
-  output would turn backwards), over-running clutch release (RELEASED ->
-  FREE) and engagement (FREE -> RELEASED, the output would overtake the
-  flywheel).
+- state events, located by root finding on the exact solution
+  (:mod:`.events`): ratchet release (HELD -> FREE, delta reaches 0),
+  ratchet lock (FREE -> HELD, the output would turn backwards),
+  over-running clutch release (RELEASED -> FREE) and engagement
+  (FREE -> RELEASED, the output would overtake the flywheel).
 
 Samples are exact states at any requested times. Each period closes with a
 :class:`PeriodReport` of exact integrals (spring torque, its square,
 tracking error, damper loss, work) and the :class:`EnergyLedger` keeps the
-running balance.
+running balance. Whole periods with their samples are what
+:mod:`.engine` computes, for every caller that steps a plant in time.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import NamedTuple
+from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from . import roadload, speculative
 from .commands import PwmCommand
 from .energy import EnergyLedger, StoredEnergy, stored_energy
-from .modes import (
-    MODE_DYNAMICS,
-    N_AUG,
-    N_STATE,
-    TH1,
-    TH2,
-    TH3,
-    TIN,
-    TOUT,
-    W1,
-    W3,
-    Actuator,
-    Dynamics,
-    FloatArray,
-    Mode,
-    omega2_row,
-    system_matrix,
-)
+from .events import extrema, first_crossing, scan_grid
+from .modes import N_AUG, N_STATE, TH1, TH2, TH3, TIN, TOUT, W1, W3, Actuator, FloatArray, Mode
 from .params import FIELD_BY_NAME, Parameters
-from .propagator import ModePropagator
+from .report import ModeChange, PeriodAccumulator, PeriodReport
+from .samples import Samples, SampleSink, sample_grid
+from .tables import N_COMMON, ROW_SLIP, ROW_Y, ROW_YD, EventFn, ModeTables, build_tables
 
-# Root-finding tolerance on segment-local time [s] (the requirement is 1e-9 s).
-EVENT_XTOL = 1e-13
+__all__ = ["AdvanceResult", "ModeChange", "PeriodReport", "Plant", "Samples", "sample_grid"]
+
 # Relative rounding of an output evaluated as a sum of terms (x its sum of |terms|).
 ROUNDING = 1e-12
 # Longest exactly propagated piece; longer spans are chained (keeps t^j terms small).
@@ -74,79 +59,6 @@ MIN_DWELL = 1e-9
 MAX_CHATTER_DWELL = 1e-3
 
 
-class ModeChange(NamedTuple):
-    """A change of mode at an exact simulated time [s]."""
-
-    time: float
-    previous: Mode
-    mode: Mode
-    cause: str  # "command", "switch_off", "ratchet_release", "ratchet_lock", ...
-
-
-@dataclass(frozen=True)
-class Samples:
-    """Exact plant states at requested times; arrays share the first axis."""
-
-    time: FloatArray     # [s]
-    state: FloatArray    # (n, 5): theta1, theta3, omega1, omega3, theta2 [rad, rad/s]
-    omega2: FloatArray   # spring input (intermediate shaft) speed [rad/s]
-    mode: np.ndarray     # Mode values (int)
-    spring_torque: FloatArray  # k delta [N*m]
-    damper_torque: FloatArray  # b (omega2 - omega3) [N*m]
-
-    @staticmethod
-    def empty() -> "Samples":
-        z = np.zeros(0)
-        return Samples(z, np.zeros((0, N_STATE)), z, np.zeros(0, dtype=int), z, z)
-
-    @staticmethod
-    def concat(parts: list["Samples"]) -> "Samples":
-        if not parts:
-            return Samples.empty()
-        if len(parts) == 1:
-            return parts[0]
-        return Samples(
-            np.concatenate([p.time for p in parts]),
-            np.concatenate([p.state for p in parts]),
-            np.concatenate([p.omega2 for p in parts]),
-            np.concatenate([p.mode for p in parts]),
-            np.concatenate([p.spring_torque for p in parts]),
-            np.concatenate([p.damper_torque for p in parts]),
-        )
-
-    def __len__(self) -> int:
-        return int(self.time.size)
-
-
-class PeriodReport(NamedTuple):
-    """Exact figures of one closed PWM period."""
-
-    period_index: int
-    start: float            # [s]
-    duration: float         # [s]
-    command: PwmCommand     # what was applied
-    integral_torque: float  # integral of y dt [N*m*s]
-    integral_torque_sq: float  # integral of y^2 dt [N^2*m^2*s]
-    peak_torque: float      # max y [N*m]
-    min_torque: float       # min y [N*m]
-    tracking_error: float   # sqrt(integral of (y - reference)^2 dt) [N*m*s^0.5]
-    input_work: float       # [J]
-    load_work: float        # [J]
-    dissipated: float       # damper [J]
-    stored_start: StoredEnergy
-    stored_end: StoredEnergy
-    mode_changes: int
-
-    @property
-    def mean_torque(self) -> float:
-        return self.integral_torque / self.duration
-
-    @property
-    def rms_error(self) -> float:
-        """RMS of y - reference over the period [N*m]."""
-        return self.tracking_error / math.sqrt(self.duration)
-
-
 @dataclass
 class AdvanceResult:
     samples: Samples
@@ -155,112 +67,17 @@ class AdvanceResult:
 
 
 @dataclass
-class _PeriodAccumulator:
-    start: float
-    stored_start: StoredEnergy
-    int_y: float = 0.0
-    int_y2: float = 0.0
-    peak: float = -math.inf
-    low: float = math.inf
-    input_work: float = 0.0
-    load_work: float = 0.0
-    dissipated: float = 0.0
-    mode_changes: int = 0
+class _Piece:
+    """One exactly propagated piece: where it ends and what it integrated."""
 
-
-@dataclass
-class _EventFn:
-    cause: str
-    target: Mode
-    col: int  # column of g in the per-mode output matrix; col + 1 holds dg/dt
-
-
-@dataclass
-class _ModeTables:
-    prop: ModePropagator
-    full: FloatArray  # (7, 7 + n_cols): identity (the state), then y, dy/dt, w2 - w3, w2, event g, dg/dt
-    events: list[_EventFn] = field(default_factory=list)
-    op: FloatArray = field(default_factory=lambda: np.zeros(0))  # z0 -> basis coefficients of `full`
-    abs_full_t: FloatArray = field(default_factory=lambda: np.zeros(0))  # |full|^T, for rounding scales
-
-
-_COL_Y, _COL_YD, _COL_SLIP, _COL_W2 = 0, 1, 2, 3  # output columns (after the 7 state columns)
-_N_COMMON = N_AUG + 4  # state and the outputs every mode has
-
-
-class _SampleSink:
-    """Collects the sample rows of one advance into one preallocated buffer.
-
-    Samples arrive in time order; writing each piece straight into its place
-    saves a concatenation of the whole run (the largest single cost of a
-    long batch run). ``capacity`` is the number of requested times.
-    """
-
-    def __init__(self, capacity: int) -> None:
-        self.times = np.empty(capacity)
-        self.rows = np.empty((_N_COMMON, capacity))
-        self.modes = np.empty(capacity, dtype=int)
-        self.n = 0
-
-    def reserve(self, times: FloatArray, mode: "int | np.ndarray") -> FloatArray:
-        """Claim the next ``len(times)`` slots; returns their (_N_COMMON, m) rows to fill."""
-        a, b = self.n, self.n + times.size
-        if b > self.times.size:
-            raise AssertionError("more samples than requested times")  # a bug, not bad input
-        self.times[a:b] = times
-        self.modes[a:b] = mode
-        self.n = b
-        return self.rows[:, a:b]
-
-    def add(self, times: FloatArray, rows: FloatArray, mode: "int | np.ndarray") -> None:
-        """``rows``: (>= _N_COMMON, len(times)), one column per time; one mode or one per time."""
-        self.reserve(times, mode)[:] = rows[:_N_COMMON]
-
-
-
-
-def _root_past(g: Callable[[float], float], a: float, b: float) -> float:
-    """The root of g in (a, b] (g(a) > 0 > g(b)), taken where g <= 0.
-
-    brentq may stop a hair before the crossing; the event must be taken on
-    its far side, or the next mode sees its own release condition at once
-    (a ratchet that locks while the output still creeps forward).
-    """
-    if g(a) <= 0.0:
-        return a  # the scan (vectorized) said > 0, the scalar path says not: a, to rounding
-    r = float(brentq(g, a, b, xtol=EVENT_XTOL))
-    step = EVENT_XTOL
-    while g(r) > 0.0 and r < b:
-        r = min(b, r + step)
-        step *= 2.0
-    return r
-
-
-def _bracketed_root(g: Callable[[float], float], a: float, b: float) -> float | None:
-    """A root of g in [a, b] if g changes sign there as evaluated, else None.
-
-    The scan's vectorized values and this scalar evaluation round differently,
-    so a derivative that is ~0 at an endpoint may disagree in sign: then the
-    stationary point is the endpoint itself.
-    """
-    ga, gb = g(a), g(b)
-    if ga == 0.0:
-        return a
-    if gb == 0.0:
-        return b
-    if (ga < 0.0) == (gb < 0.0):
-        return None
-    return float(brentq(g, a, b, xtol=EVENT_XTOL))
-
-
-def sample_grid(t_start: float, t_end: float, interval: float) -> FloatArray:
-    """Times k * interval in [t_start, t_end), computed on the nanosecond grid."""
-    step = round(interval * 1e9)
-    if step <= 0:
-        raise ValueError(f"sample interval = {interval!r} is out of range: allowed >= 1e-9 [s]")
-    k0 = math.ceil(round(t_start * 1e9) / step)
-    k1 = math.ceil(round(t_end * 1e9) / step)
-    return np.arange(k0, k1, dtype=np.int64) * step / 1e9
+    tau: float          # its length [s]
+    event: EventFn | None
+    z_end: FloatArray   # the state at its end
+    int_y: float
+    int_y2: float
+    dissipated: float
+    peak: float
+    low: float
 
 
 class Plant:
@@ -274,39 +91,8 @@ class Plant:
     def __init__(self, params: Parameters | None = None, command: PwmCommand | None = None) -> None:
         self.params = params if params is not None else Parameters()
         self._zbuf = np.empty(N_AUG)
-        self._tables = self._build_tables(self.params)
+        self.tables = build_tables(self.params)
         self.reset(command)
-
-    # -- set-up ------------------------------------------------------------------
-    @staticmethod
-    def _build_tables(p: Parameters) -> dict[Mode, _ModeTables]:
-        props = {dyn: ModePropagator(system_matrix(dyn, p)) for dyn in Dynamics}
-        k = p.spring_rate
-        e = np.eye(N_AUG)
-        c_delta = e[TH2] - e[TH3]
-        # Torque the ratchet must push on the locked flywheel and shaft: k delta - b w3 - Tin.
-        c_lock = k * c_delta - p.damping_rate * e[W3] - e[TIN]
-        event_defs: dict[Mode, list[tuple[str, FloatArray, Mode]]] = {
-            Mode.ENGAGED: [("flywheel_stall", e[W1], Mode.STALLED)],
-            Mode.STALLED: [("flywheel_unstall", c_lock, Mode.ENGAGED)],
-            Mode.HELD: [("ratchet_release", c_delta, Mode.FREE)],
-            Mode.RELEASED: [("overrun_release", -c_delta, Mode.FREE)],
-            Mode.FREE: [("ratchet_lock", e[W3], Mode.HELD),
-                        ("overrun_engage", e[W1] - e[W3], Mode.RELEASED)],
-        }
-        tables: dict[Mode, _ModeTables] = {}
-        for mode in Mode:
-            prop = props[MODE_DYNAMICS[mode]]
-            mt = prop.matrix.T
-            w2 = omega2_row(mode)
-            cols = [k * c_delta, mt @ (k * c_delta), w2 - e[W3], w2]
-            events = []
-            for cause, c, target in event_defs.get(mode, []):
-                events.append(_EventFn(cause, target, len(cols)))
-                cols += [c, mt @ c]
-            full = np.hstack([np.eye(N_AUG), np.array(cols).T])
-            tables[mode] = _ModeTables(prop, full, events, prop.output_operator(full), np.abs(full.T))
-        return tables
 
     def reset(self, command: PwmCommand | None = None) -> None:
         """Back to the parameters' initial state at t = 0, period 0."""
@@ -323,14 +109,14 @@ class Plant:
         self.period_index = 0
         self.period_start_ns = 0
         self.ledger = EnergyLedger(initial=stored_energy(p, self.state))
-        self._acc = _PeriodAccumulator(0.0, self.ledger.initial)
+        self._acc = PeriodAccumulator(0.0, self.ledger.initial)
         self._changes: list[ModeChange] = []
         self._periods: list[PeriodReport] = []
-        self.mode = self._resolve_mode(self._actuator_on())
+        self.mode = self._settle(self._actuator_on())
         self._events_at_instant = 0
         self._chatter = 0  # flip-flops in a row (see MAX_CHATTER_DWELL)
 
-    def clone(self) -> "Plant":
+    def clone(self) -> Plant:
         """An independent copy sharing the (immutable) mode tables: a predictor."""
         other = Plant.__new__(Plant)
         other.__dict__.update(self.__dict__)
@@ -338,7 +124,7 @@ class Plant:
         other._zbuf = np.empty(N_AUG)
         other.ledger = EnergyLedger(self.ledger.initial, self.ledger.input_work, self.ledger.load_work,
                                     self.ledger.dissipated, self.ledger.parameter_steps)
-        other._acc = _PeriodAccumulator(**self._acc.__dict__)
+        other._acc = self._acc.copy()
         other._changes = []
         other._periods = []
         return other
@@ -352,11 +138,11 @@ class Plant:
         trial = self.clone()
         trial.period_start_ns = round(trial.time * 1e9)
         trial.offset = 0.0
-        trial._acc = _PeriodAccumulator(trial.time, trial.stored())
+        trial._acc = PeriodAccumulator(trial.time, trial.stored())
         trial._events_at_instant = 0
         return trial.run_periods([command]).periods[0]
 
-    def actuated_torque(self, actuator: Actuator) -> "Callable[[float], float]":
+    def actuated_torque(self, actuator: Actuator) -> Callable[[float], float]:
         """y(t) [N*m], t [s] from now, if ``actuator`` were switched on now and held.
 
         Exact (the actuated modes have no state events): for predicting when
@@ -364,10 +150,10 @@ class Plant:
         """
         if actuator is Actuator.NONE:
             raise ValueError("actuator must be clutch or brake")
-        tables = self._tables[Mode.ENGAGED if actuator is Actuator.CLUTCH else Mode.BRAKED]
+        tables = self.tables[Mode.ENGAGED if actuator is Actuator.CLUTCH else Mode.BRAKED]
         z = self._z()
-        hy = (tables.op @ z).reshape(-1, tables.prop.n_basis)[N_AUG + _COL_Y].tolist()
-        y0 = float(tables.full[:, N_AUG + _COL_Y] @ z)
+        hy = (tables.op @ z).reshape(-1, tables.prop.n_basis)[ROW_Y].tolist()
+        y0 = float(tables.full[:, ROW_Y] @ z)
         basis = tables.prop.basis
         return lambda t: y0 + math.fsum(a * b for a, b in zip(hy, basis(t), strict=True))
 
@@ -379,20 +165,29 @@ class Plant:
         self.state = x.copy()
         if time is not None:
             self.time = float(time)
-        self.mode = self._resolve_mode(self._actuator_on())
+        self.mode = self._settle(self._actuator_on())
 
     def set_parameters(self, params: Parameters) -> None:
         """Change physical parameters from now on; the state carries over."""
         before = self.stored().total
-        self._tables = self._build_tables(params)
+        self.tables = build_tables(params)
         self.params = params
         # A new spring rate or inertia changes the stored energy at one instant.
         self.ledger.parameter_steps += self.stored().total - before
-        self.mode = self._resolve_mode(self._actuator_on())
+        self.mode = self._settle(self._actuator_on())
 
     def set_command(self, command: PwmCommand) -> None:
         """Queue a command; it takes effect at the next period boundary."""
         self.pending = command
+
+    def apply_at_boundary(self, command: PwmCommand) -> None:
+        """At a period start: run this period with ``command``; elsewhere: queue it for the next."""
+        if self.offset != 0.0:
+            self.set_command(command)
+            return
+        self.command = command
+        self.pending = None
+        self._set_mode(self._settle(self._actuator_on()), "command")
 
     def set_torques(self, *, load_torque: float | None = None, input_torque: float | None = None) -> None:
         """Change Tout / Tin [N*m] from the current instant on."""
@@ -401,7 +196,7 @@ class Plant:
         if input_torque is not None:
             self.input_torque = FIELD_BY_NAME["input_torque"].check(input_torque)
         if load_torque is not None or input_torque is not None:
-            self.mode = self._resolve_mode(self._actuator_on())
+            self.mode = self._settle(self._actuator_on())
 
     # -- queries -------------------------------------------------------------------
     # Period boundaries sit on the integer-nanosecond grid of ROS time, so
@@ -431,17 +226,18 @@ class Plant:
 
     def sample(self) -> Samples:
         """The current state as a one-row :class:`Samples`."""
-        sink = _SampleSink(1)
+        sink = SampleSink(1)
         self._sample_now(np.array([self.time]), sink)
-        return self._rows_to_samples(sink)
+        return sink.samples(self.params.damping_rate)
 
     # -- advancing -------------------------------------------------------------------
-    def advance_to(self, t_end: float, sample_times: FloatArray | None = None) -> AdvanceResult:
+    def advance_to(self, t_end: float, sample_times: FloatArray | None = None, *, work: bool = False) -> AdvanceResult:
         """Advance exactly to ``t_end`` [s].
 
         ``sample_times`` (sorted, within [now, t_end]) are returned as exact
         samples; a sample at a switching instant shows the state (which is
-        continuous) and the mode after the switch.
+        continuous) and the mode after the switch. With ``work`` the samples
+        carry the energy account at their instants (:attr:`Samples.work`).
         """
         if not math.isfinite(t_end) or t_end < self.time:
             raise ValueError(f"t_end = {t_end!r} must be finite and >= the current time {self.time!r}")
@@ -450,11 +246,11 @@ class Plant:
             raise ValueError(f"sample_times must be sorted and lie within [{self.time!r}, {t_end!r}] [s]")
         self._changes = []
         self._periods = []
-        sink = _SampleSink(ts.size)
+        sink = SampleSink(ts.size, work=work)
         cursor = self._advance(t_end, ts, 0, sink)
         if cursor < ts.size:  # samples exactly at t_end: the state now reached
             self._sample_now(ts[cursor:], sink)
-        return AdvanceResult(self._rows_to_samples(sink), self._changes, self._periods)
+        return AdvanceResult(sink.samples(self.params.damping_rate), self._changes, self._periods)
 
     def run_periods(self, commands: list[PwmCommand], sample_interval: float | None = None) -> AdvanceResult:
         """Run one period per command, each applied at its period's start.
@@ -467,30 +263,54 @@ class Plant:
         t_final = (self.period_start_ns + sum(c.period_ns for c in commands)) / 1e9
         ts = sample_grid(self.time, t_final, sample_interval) if sample_interval else np.zeros(0)
         grid_step = round(sample_interval * 1e9) / 1e9 if sample_interval else None
-        sink = _SampleSink(ts.size)
+        sink = SampleSink(ts.size)
         cursor = 0
         i = 0
         block = speculative.BLOCK_MIN  # grows while speculation holds, shrinks when it fails
         skip = 0
         while i < len(commands):
-            self._apply_now(commands[i])
+            self.apply_at_boundary(commands[i])
             # Speculation assumes one load for the whole block: not with a road load.
             fast = self.pending is None and skip == 0 and not self.params.road_load_active
             n = speculative.eligible(commands, i, block) if fast else 0
             if n > 1:
-                done, cursor = speculative.run_block(self, commands[i:i + n], ts, cursor, sink,
-                                                     grid_step=grid_step)
+                run = speculative.run_block(self.tables, self.params, self._block_start(), commands[i:i + n],
+                                            ts, cursor, sink, grid_step=grid_step) \
+                    if self.mode is Mode.ENGAGED else None
+                done = 0 if run is None else run.accepted
                 block = min(2 * block, speculative.BLOCK_MAX) if done == n else speculative.BLOCK_MIN
-                if done:
+                if run is not None:
+                    cursor = self._take_block(run)
                     i += done
                     continue
                 skip = 8  # this stretch has events: go exact for a while
             skip = max(skip - 1, 0)
             cursor = self._advance(self.period_end, ts, cursor, sink)
             i += 1
-        return AdvanceResult(self._rows_to_samples(sink), self._changes, self._periods)
+        return AdvanceResult(sink.samples(self.params.damping_rate), self._changes, self._periods)
 
-    def _advance(self, t_end: float, ts: FloatArray, cursor: int, sink: "_SampleSink") -> int:
+    def _block_start(self) -> speculative.BlockStart:
+        return speculative.BlockStart(self.state, self.input_torque, self.load_torque, self.period_start_ns,
+                                      self.period_index, self._acc)
+
+    def _take_block(self, run: speculative.BlockRun) -> int:
+        """Continue from the end of an accepted batch of periods; returns the sample cursor."""
+        led = self.ledger
+        led.dissipated += run.dissipated
+        led.input_work += run.input_work
+        led.load_work += run.load_work
+        self._changes.extend(run.mode_changes)
+        self._periods.extend(run.reports)
+        self.period_index += run.accepted
+        self.period_start_ns = run.end_ns
+        self._acc = run.acc
+        self.state = run.state
+        self.offset = 0.0
+        self.mode = Mode.ENGAGED
+        self._events_at_instant = 0
+        return run.cursor
+
+    def _advance(self, t_end: float, ts: FloatArray, cursor: int, sink: SampleSink) -> int:
         # Breakpoints are offsets within the period, so an on-time is applied
         # exactly however large the absolute time has grown.
         while True:
@@ -508,30 +328,26 @@ class Plant:
                 continue
             if cmd.actuator is not Actuator.NONE and self.offset == cmd.on_time \
                     and cmd.on_time < cmd.period and self._mode_is_actuated():
-                self._set_mode(self._resolve_mode(False), "switch_off")
+                self._set_mode(self._settle(False), "switch_off")
             if self.offset >= end_off:
                 return cursor
 
-    def _sample_now(self, times: FloatArray, sink: "_SampleSink") -> None:
-        tables = self._tables[self.mode]
+    def _sample_now(self, times: FloatArray, sink: SampleSink) -> None:
+        tables = self.tables[self.mode]
         z = self._z()
         hz = (tables.op @ z).reshape(-1, tables.prop.n_basis)
         rows = hz @ tables.prop.basis_rows(times - self.time)
         rows += (tables.full.T @ z)[:, None]
+        start = sink.n
         sink.add(times, rows, int(self.mode))
-
-    def apply_at_boundary(self, cmd: PwmCommand) -> None:
-        """At a period start: run this period with ``cmd``; elsewhere: queue it."""
-        self._apply_now(cmd)
-
-    def _apply_now(self, cmd: PwmCommand) -> None:
-        """Start the current period over with ``cmd`` (only at a period start)."""
-        if self.offset != 0.0:
-            self.set_command(cmd)
-            return
-        self.command = cmd
-        self.pending = None
-        self._set_mode(self._resolve_mode(self._actuator_on()), "command")
+        if sink.work is not None:
+            led = self.ledger
+            w = np.empty((3, times.size))
+            w[0] = led.input_work + self.input_torque * (rows[TH1] - self.state[TH1])
+            w[1] = led.load_work + self.load_torque * (rows[TH3] - self.state[TH3])
+            w[2] = led.dissipated + self._dissipation_to(tables, hz, float((tables.full.T @ z)[ROW_SLIP]),
+                                                         times - self.time)
+            sink.add_work(start, w)
 
     # -- internals -------------------------------------------------------------------
     def _actuator_on(self) -> bool:
@@ -548,7 +364,12 @@ class Plant:
     def _delta(self) -> float:
         return float(self.state[TH2] - self.state[TH3])
 
-    def _resolve_mode(self, actuator_on: bool) -> Mode:
+    def _settle(self, actuator_on: bool) -> Mode:
+        """The mode the state is in, with the state snapped to what that mode holds exactly.
+
+        A flywheel at rest against the ratchet is at exactly 0 rad/s (STALLED);
+        delta is exactly 0 in FREE.
+        """
         if actuator_on:
             if self.command.actuator is Actuator.BRAKE:
                 return Mode.BRAKED
@@ -562,7 +383,7 @@ class Plant:
             return Mode.HELD
         if d < -tol:
             return Mode.RELEASED
-        self.state[TH2] = self.state[TH3]  # delta is exactly 0 in FREE
+        self.state[TH2] = self.state[TH3]
         return Mode.FREE
 
     def _set_mode(self, mode: Mode, cause: str) -> None:
@@ -579,19 +400,8 @@ class Plant:
         return z
 
     def _close_period(self) -> None:
-        acc = self._acc
-        cmd = self.command
-        dur = self.offset
-        ref = cmd.torque_reference
-        err_sq = acc.int_y2 - 2.0 * ref * acc.int_y + ref * ref * dur
         now = self.stored()
-        self._periods.append(PeriodReport(
-            period_index=self.period_index, start=acc.start, duration=dur, command=cmd,
-            integral_torque=acc.int_y, integral_torque_sq=acc.int_y2,
-            peak_torque=acc.peak, min_torque=acc.low, tracking_error=math.sqrt(max(err_sq, 0.0)),
-            input_work=acc.input_work, load_work=acc.load_work, dissipated=acc.dissipated,
-            stored_start=acc.stored_start, stored_end=now, mode_changes=acc.mode_changes,
-        ))
+        self._periods.append(self._acc.close(self.period_index, self.offset, self.command, now))
         self.period_index += 1
         self.period_start_ns += self.command.period_ns
         self.offset = 0.0
@@ -602,211 +412,155 @@ class Plant:
         if self.params.road_load_active:
             # The road load is held over each period, updated at its boundary (roadload).
             self.load_torque = roadload.load_torque(self.params, float(self.state[W3]))
-        self._acc = _PeriodAccumulator(self.time, now)
-        self._set_mode(self._resolve_mode(self._actuator_on()), "period")
+        self._acc = PeriodAccumulator(self.time, now)
+        self._set_mode(self._settle(self._actuator_on()), "period")
 
-    def _rows_to_samples(self, sink: "_SampleSink") -> Samples:
-        n = sink.n
-        if n == 0:
-            return Samples.empty()
-        v = sink.rows[:, :n]
-        o = N_AUG
-        # Views of the one buffer; state is its transposed (column-major) view.
-        return Samples(time=sink.times[:n], state=v[:N_STATE].T, omega2=v[o + _COL_W2], mode=sink.modes[:n],
-                       spring_torque=v[o + _COL_Y],
-                       damper_torque=self.params.damping_rate * v[o + _COL_SLIP])
-
-    def _propagate(self, off_target: float, ts: FloatArray, cursor: int, out: "_SampleSink",
-                   no_events: bool = False) -> int:
+    def _propagate(self, off_target: float, ts: FloatArray, cursor: int, sink: SampleSink) -> int:
         """One exact piece in the current mode, stopping at the first state event.
 
         A single basis evaluation serves the event scan, the quadrature of the
         period integrals and the requested samples; only a piece cut short by
         an event needs a second one for its quadrature.
         """
-        tables = self._tables[self.mode]
+        tables = self.tables[self.mode]
         prop = tables.prop
+        tau = min(off_target - self.offset, MAX_SEGMENT, prop.max_span)
+        no_events = False
+        if self._events_at_instant >= 2 and tau > MIN_DWELL:
+            # A flip-flop at this instant: hold the mode, events unseen, for the dwell.
+            hold = min(MIN_DWELL * 2.0 ** min(self._chatter, 40), MAX_CHATTER_DWELL, tau)
+            self._chatter += 1
+            tau = min((self.offset + hold) - self.offset, MAX_SEGMENT, prop.max_span)
+            off_target = self.offset + hold
+            no_events = True
         t0 = self.time
-        off0 = self.offset
-        tau = min(off_target - off0, MAX_SEGMENT, prop.max_span)
         z = self._zbuf
         z[:N_STATE] = self.state
         z[TIN] = self.input_torque
         z[TOUT] = self.load_torque
         hz = (tables.op @ z).reshape(-1, prop.n_basis)  # outputs x increment coefficients
         base = tables.full.T @ z  # every output at the piece start, exactly
-        grid = self._scan_grid(prop, tau)
+        grid = scan_grid(prop, tau)
         nodes, weights = prop.gauss_nodes(tau)
         stop = int(ts.searchsorted(t0 + tau))
         ng, nn = grid.shape[0], nodes.shape[0]
         v = hz @ prop.basis_rows(np.concatenate((grid, nodes, ts[cursor:stop] - t0)))
         v += base[:, None]
-        o = N_AUG
+        piece = self._integrate(tables, z, hz, base, v, grid, weights, tau, no_events)
+        off_end = (self.offset + tau if tau < off_target - self.offset else off_target) if piece.event is None \
+            else self.offset + piece.tau
+        if piece.event is not None:
+            stop = int(ts.searchsorted(self.period_start + off_end))
+        if stop > cursor:  # samples inside [t0, piece end)
+            start = sink.n
+            sink.add(ts[cursor:stop], v[:N_COMMON, ng + nn:ng + nn + stop - cursor], int(self.mode))
+            if sink.work is not None:
+                sink.add_work(start, self._sample_work(tables, hz, base, v[:, ng + nn:ng + nn + stop - cursor],
+                                                       ts[cursor:stop] - t0))
+            cursor = stop
+        self._account(piece)
+        self._end_piece(piece, off_end, no_events)
+        return cursor
 
+    def _integrate(self, tables: ModeTables, z: FloatArray, hz: FloatArray, base: FloatArray, v: FloatArray,
+                   grid: FloatArray, weights: FloatArray, tau: float, no_events: bool) -> _Piece:
+        """Where the piece ends (its first state event, if any) and its exact integrals.
+
+        ``v`` holds the outputs at the scan grid, then the Gauss nodes of [0, tau], then the samples.
+        """
+        prop = tables.prop
+        ng = grid.shape[0]
+        nn = weights.shape[0]
         tau_end, event = tau, None
-        dwell = self._events_at_instant >= 2  # a flip-flop at this instant: hold for MIN_DWELL
-        if dwell and not no_events and tau > MIN_DWELL:
-            hold = min(MIN_DWELL * 2.0 ** min(self._chatter, 40), MAX_CHATTER_DWELL, tau)
-            self._chatter += 1
-            return self._propagate(off0 + hold, ts, cursor, out, no_events=True)
         if tables.events and not no_events:
             # Rounding scale of each output at the start: sum of |terms| of c . z.
             scale = tables.abs_full_t @ np.abs(z)
-        for ev in tables.events if not no_events else ():
-            c = o + ev.col
-            t_hit = self._first_crossing(prop, float(base[c]), hz[c], float(base[c + 1]), hz[c + 1],
-                                         v[c, :ng], v[c + 1, :ng], grid,
-                                         ROUNDING * float(scale[c]), ROUNDING * float(scale[c + 1]))
-            if t_hit is not None and t_hit < tau_end:
-                tau_end, event = t_hit, ev
+            for ev in tables.events:
+                c = ev.row
+                t_hit = first_crossing(prop, float(base[c]), hz[c], float(base[c + 1]), hz[c + 1],
+                                       v[c, :ng], v[c + 1, :ng], grid,
+                                       ROUNDING * float(scale[c]), ROUNDING * float(scale[c + 1]))
+                if t_hit is not None and t_hit < tau_end:
+                    tau_end, event = t_hit, ev
         if event is None:
-            y_n = v[o + _COL_Y, ng:ng + nn]
-            s_n = v[o + _COL_SLIP, ng:ng + nn]
+            y_n = v[ROW_Y, ng:ng + nn]
+            s_n = v[ROW_SLIP, ng:ng + nn]
             z_end = v[:N_STATE, ng - 1]
-            off_end = off0 + tau if tau < off_target - off0 else off_target
-            ys, yds = v[o + _COL_Y, :ng], v[o + _COL_YD, :ng]
+            ys, yds = v[ROW_Y, :ng], v[ROW_YD, :ng]
         else:
             nodes, weights = prop.gauss_nodes(tau_end)
             vn = hz @ prop.basis_rows(np.append(nodes, tau_end))
             vn += base[:, None]
-            y_n, s_n = vn[o + _COL_Y, :-1], vn[o + _COL_SLIP, :-1]
+            y_n, s_n = vn[ROW_Y, :-1], vn[ROW_SLIP, :-1]
             z_end = vn[:N_STATE, -1]
-            off_end = off0 + tau_end
             keep = grid < tau_end
-            ys = np.append(v[o + _COL_Y, :ng][keep], vn[o + _COL_Y, -1])
-            yds = np.append(v[o + _COL_YD, :ng][keep], vn[o + _COL_YD, -1])
+            ys = np.append(v[ROW_Y, :ng][keep], vn[ROW_Y, -1])
+            yds = np.append(v[ROW_YD, :ng][keep], vn[ROW_YD, -1])
             grid = np.append(grid[keep], tau_end)
-            stop = int(ts.searchsorted(self.period_start + off_end))
-
-        if stop > cursor:  # samples inside [t0, seg_end)
-            out.add(ts[cursor:stop], v[:_N_COMMON, ng + nn:ng + nn + stop - cursor], int(self.mode))
-            cursor = stop
-
         # Exact integrals over the piece (the Gauss rule is exact for these integrands).
-        int_y = float(weights @ y_n)
-        int_y2 = float(weights @ (y_n * y_n))
-        diss = self.params.damping_rate * float(weights @ (s_n * s_n))
-        w_in = self.input_torque * float(z_end[TH1] - self.state[TH1])
-        w_load = self.load_torque * float(z_end[TH3] - self.state[TH3])
+        hi, lo = extrema(prop, float(base[ROW_Y]), hz[ROW_Y], float(base[ROW_YD]), hz[ROW_YD], grid, ys, yds)
+        return _Piece(tau_end, event, z_end, float(weights @ y_n), float(weights @ (y_n * y_n)),
+                      self.params.damping_rate * float(weights @ (s_n * s_n)), hi, lo)
+
+    def _sample_work(self, tables: ModeTables, hz: FloatArray, base: FloatArray, rows: FloatArray,
+                     rel: FloatArray) -> FloatArray:
+        """The energy account (3, m) at samples ``rows`` taken ``rel`` [s] into the piece."""
+        led = self.ledger
+        w = np.empty((3, rel.size))
+        w[0] = led.input_work + self.input_torque * (rows[TH1] - self.state[TH1])
+        w[1] = led.load_work + self.load_torque * (rows[TH3] - self.state[TH3])
+        w[2] = led.dissipated + self._dissipation_to(tables, hz, float(base[ROW_SLIP]), rel)
+        return w
+
+    def _dissipation_to(self, tables: ModeTables, hz: FloatArray, slip0: float, rel: FloatArray) -> FloatArray:
+        """Damper loss [J] from the piece start to each of the sorted times ``rel`` [s] into it.
+
+        Gauss quadrature between consecutive times, summed: exact, as for the
+        period integrals.
+        """
+        starts = np.concatenate(([0.0], rel[:-1]))
+        nodes, weights = tables.prop.interval_nodes(starts, rel - starts)
+        slip = hz[ROW_SLIP] @ tables.prop.basis_rows(nodes.ravel()) + slip0
+        per = (weights * (slip * slip).reshape(nodes.shape)).sum(axis=1)
+        return self.params.damping_rate * np.cumsum(per)
+
+    def _account(self, piece: _Piece) -> None:
+        """Fold a piece's integrals into the period and the energy ledger."""
+        w_in = self.input_torque * float(piece.z_end[TH1] - self.state[TH1])
+        w_load = self.load_torque * float(piece.z_end[TH3] - self.state[TH3])
         acc = self._acc
-        acc.int_y += int_y
-        acc.int_y2 += int_y2
-        acc.dissipated += diss
+        acc.int_y += piece.int_y
+        acc.int_y2 += piece.int_y2
+        acc.dissipated += piece.dissipated
         acc.input_work += w_in
         acc.load_work += w_load
         led = self.ledger
-        led.dissipated += diss
+        led.dissipated += piece.dissipated
         led.input_work += w_in
         led.load_work += w_load
-        self._extrema(prop, float(base[o + _COL_Y]), hz[o + _COL_Y], float(base[o + _COL_YD]), hz[o + _COL_YD],
-                      grid, ys, yds, acc)
+        if piece.peak > acc.peak:
+            acc.peak = piece.peak
+        if piece.low < acc.low:
+            acc.low = piece.low
 
-        self.state = z_end.copy()
+    def _end_piece(self, piece: _Piece, off_end: float, no_events: bool) -> None:
+        """Move to the piece's end; at a state event, into the event's mode."""
+        self.state = piece.z_end.copy()
         self.offset = off_end
         if self.mode is Mode.STALLED:
             self.state[W1] = 0.0  # held at rest exactly (the basis sum rounds)
+        event = piece.event
         if event is None:
             self._events_at_instant = 0
             if not no_events:
                 self._chatter = 0  # a piece with room for an event and none: not sliding
-        else:
-            self._events_at_instant = self._events_at_instant + 1 if tau_end < 1e-12 else 0
-            if self._events_at_instant > MAX_EVENTS_AT_ONE_INSTANT:
-                raise RuntimeError(f"Zeno chattering: {MAX_EVENTS_AT_ONE_INSTANT} state events at "
-                                   f"t = {self.time!r} s in mode {self.mode.name}")
-            if event.target is Mode.FREE or self.mode is Mode.FREE:
-                self.state[TH2] = self.state[TH3]  # FREE holds delta = 0 exactly
-            if event.target is Mode.STALLED:
-                self.state[W1] = 0.0  # at rest against the ratchet
-            self._set_mode(event.target, event.cause)
-        return cursor
-
-    @staticmethod
-    def _scan_grid(prop: ModePropagator, tau: float) -> FloatArray:
-        # Event functions are sums of a low-degree polynomial and exponentials of
-        # rate <= prop.rate; on panels of 0.5 / rate neither g nor dg/dt can
-        # cross zero twice unseen, which the extremum check below relies on.
-        n = max(1, math.ceil(tau * prop.rate / 0.5))
-        if n == 1:
-            return np.array((0.0, tau))
-        g: FloatArray = np.arange(n + 1, dtype=float) * (tau / n)
-        g[-1] = tau
-        return g
-
-    @staticmethod
-    def _first_crossing(prop: ModePropagator, g0: float, hg: FloatArray, gd0: float, hd: FloatArray,
-                        g_arr: FloatArray, gd_arr: FloatArray, grid: FloatArray, g_tol: float,
-                        gd_tol: float) -> float | None:
-        """First time in [0, tau] where g goes from >= 0 to < 0.
-
-        At the start, values within rounding (``g_tol``, ``gd_tol``) of zero
-        do not count: a mode entered at its own boundary (a ratchet that just
-        locked, a flywheel just released) must not read rounding as a reason
-        to leave at once.
-        """
-        def gf(t: float) -> float:
-            return g0 + float(np.dot(prop.basis(t), hg))
-
-        def gdf(t: float) -> float:
-            return gd0 + float(np.dot(prop.basis(t), hd))
-
-        g = g_arr.tolist()
-        gd = gd_arr.tolist()
-        if g[0] < -g_tol or (abs(g[0]) <= g_tol and gd[0] < -gd_tol):
-            return 0.0  # inconsistent on entry: the one-way device acts at once
-        at_boundary = g[0] <= g_tol  # entered at its own boundary, moving inwards (or still)
-        for i in range(len(g) - 1):
-            a, b = float(grid[i]), float(grid[i + 1])
-            if g[i + 1] < 0.0:
-                if i == 0 and at_boundary and gd0 > gd_tol:
-                    # Heading inwards, yet out again by the next scan point: the
-                    # excursion is short; halve towards the start until inside.
-                    t_in = b
-                    for _ in range(80):
-                        t_in = a + 0.5 * (t_in - a)
-                        if gf(t_in) > 0.0:
-                            return _root_past(gf, t_in, b)
-                    return a
-                if i == 0 and at_boundary:
-                    # Off the boundary and back within one scan step? With dg/dt ~ 0
-                    # at the start its sign is rounding, so look inside the step.
-                    sub = [a + (b - a) * j / 16 for j in range(1, 17)]
-                    vals = [gf(t) for t in sub]
-                    top = max(range(16), key=vals.__getitem__)
-                    if vals[top] <= 0.0:
-                        return a
-                    for j in range(top + 1, 16):
-                        if vals[j] < 0.0:
-                            return _root_past(gf, sub[j - 1] if vals[j - 1] > 0.0 else sub[top], sub[j])
-                    return a
-                return _root_past(gf, a, b) if g[i] > 0.0 else a
-            if gd[i] < 0.0 < gd[i + 1]:
-                # A dip between scan points: does its minimum go below zero?
-                tm = _bracketed_root(gdf, a, b)
-                if tm is not None and gf(tm) < 0.0 and gf(a) > 0.0:
-                    return _root_past(gf, a, tm)
-        return None
-
-    @staticmethod
-    def _extrema(prop: ModePropagator, y0: float, hy: FloatArray, yd0: float, hd: FloatArray,
-                 grid: FloatArray, y: FloatArray, yd: FloatArray, acc: _PeriodAccumulator) -> None:
-        """Fold the exact max and min of y over the piece into ``acc``.
-
-        Candidates are the scan points and the stationary points of y between
-        them (sign changes of dy/dt on the scan grid).
-        """
-        yl = y.tolist()
-        hi, lo = max(yl), min(yl)
-        ydl = yd.tolist()
-        for i in range(len(ydl) - 1):
-            if ydl[i] * ydl[i + 1] < 0.0:
-                tm = _bracketed_root(lambda t: yd0 + float(np.dot(prop.basis(t), hd)), float(grid[i]),
-                                     float(grid[i + 1]))
-                if tm is None:
-                    continue
-                val = y0 + float(np.dot(prop.basis(tm), hy))
-                hi, lo = max(hi, val), min(lo, val)
-        if hi > acc.peak:
-            acc.peak = hi
-        if lo < acc.low:
-            acc.low = lo
+            return
+        self._events_at_instant = self._events_at_instant + 1 if piece.tau < 1e-12 else 0
+        if self._events_at_instant > MAX_EVENTS_AT_ONE_INSTANT:
+            raise RuntimeError(f"Zeno chattering: {MAX_EVENTS_AT_ONE_INSTANT} state events at "
+                               f"t = {self.time!r} s in mode {self.mode.name}")
+        if event.target is Mode.FREE or self.mode is Mode.FREE:
+            self.state[TH2] = self.state[TH3]  # FREE holds delta = 0 exactly
+        if event.target is Mode.STALLED:
+            self.state[W1] = 0.0  # at rest against the ratchet
+        self._set_mode(event.target, event.cause)

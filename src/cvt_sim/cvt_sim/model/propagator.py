@@ -27,15 +27,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from .modes import FloatArray
 
 # Gauss-Legendre rule used for integrals of products of basis functions.
 _GL_N = 12
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(_GL_N)
-_GL_UNIT_X = 0.5 * (_GL_X + 1.0)  # nodes on [0, 1]
-_GL_UNIT_W = 0.5 * _GL_W
+GL_UNIT_X = 0.5 * (_GL_X + 1.0)  # nodes on [0, 1]
+GL_UNIT_W = 0.5 * _GL_W
 # Longest span (in units of 1/|lambda|max) one Gauss panel covers.
 _PANEL = 1.5
 
@@ -227,9 +226,23 @@ class ModePropagator:
         panels = max(1, math.ceil(tau * self.rate / _PANEL))
         h = tau / panels
         if panels == 1:
-            return h * _GL_UNIT_X, h * _GL_UNIT_W
-        nodes = (np.arange(panels)[:, None] * h + h * _GL_UNIT_X[None, :]).ravel()
-        return nodes, np.tile(h * _GL_UNIT_W, panels)
+            return h * GL_UNIT_X, h * GL_UNIT_W
+        nodes = (np.arange(panels)[:, None] * h + h * GL_UNIT_X[None, :]).ravel()
+        return nodes, np.tile(h * GL_UNIT_W, panels)
+
+    def interval_nodes(self, starts: FloatArray, lengths: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Nodes (m, q) and weights (m, q) integrating over each [starts[i], starts[i] + lengths[i]].
+
+        The composite rule of :meth:`gauss_nodes`, vectorized over many
+        intervals of one piece: every interval gets the panels its longest
+        one needs.
+        """
+        longest = float(lengths.max()) if lengths.size else 0.0
+        panels = max(1, math.ceil(longest * self.rate / _PANEL))
+        unit = ((np.arange(panels)[:, None] + GL_UNIT_X[None, :]) / panels).ravel()
+        nodes = starts[:, None] + lengths[:, None] * unit[None, :]
+        weights = (lengths / panels)[:, None] * np.tile(GL_UNIT_W, panels)[None, :]
+        return nodes, weights
 
     def gram(self, tau: float) -> tuple[FloatArray, FloatArray]:
         """(integral of f, integral of f f^T) over [0, tau], exact to rounding."""
@@ -238,14 +251,3 @@ class ModePropagator:
         fw = f * w[:, None]
         return fw.sum(axis=0), fw.T @ f
 
-
-def _cs_scalar(s: float, d: float, t: float) -> tuple[float, float]:
-    """(e^{st} c(t), e^{st} sigma(t)) for one t; sinh/sin keep small r t accurate."""
-    e = math.exp(s * t)
-    if d > 0.0:
-        r = math.sqrt(d)
-        return e * math.cosh(r * t), e * math.sinh(r * t) / r
-    if d < 0.0:
-        w = math.sqrt(-d)
-        return e * math.cos(w * t), e * math.sin(w * t) / w
-    return e, e * t
