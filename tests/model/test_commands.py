@@ -38,17 +38,40 @@ def test_on_time_beyond_period_and_unknown_actuator() -> None:
 
 def test_command_gate_refuses_each_kind_of_bad_stamp_and_names_it() -> None:
     from cvt_sim.model.faults import CommandGate
+    from cvt_sim.model.refusal import RefusalKind
 
     g = CommandGate()  # real time: 1 s ahead at most, 2 periods old at most
     assert g.check(0.0, 5.0, 0.05) is None  # unstamped
     assert g.check(4.96, 5.0, 0.05) is None
-    assert "ahead" in (g.check(6.5, 5.0, 0.05) or "")
-    assert "stale" in (g.check(4.8, 5.0, 0.05) or "")
-    assert "out of order" in (g.check(4.95, 5.0, 0.05) or "")  # older than the 4.96 passed
+
+    def refused(issued: float, now: float) -> tuple[RefusalKind, str]:
+        r = g.check(issued, now, 0.05)
+        assert r is not None and r.field == "header.stamp" and r.value == issued
+        return r.kind, str(r)
+
+    assert refused(6.5, 5.0)[0] is RefusalKind.AHEAD and "ahead" in refused(6.5, 5.0)[1]
+    assert refused(4.8, 5.0)[0] is RefusalKind.STALE and "stale" in refused(4.8, 5.0)[1]
+    kind, text = refused(4.95, 5.0)  # older than the 4.96 passed
+    assert kind is RefusalKind.ORDER and "out of order" in text
     # Just after a reset: a command computed for the run before it (stamp before the
     # new time origin) is refused, though it is well within two periods.
     g.reset()
-    reason = g.check(-0.004, 0.01, 0.05)
-    assert reason is not None and "time origin" in reason and ">= 0 s" in reason
+    kind, text = refused(-0.004, 0.01)
+    assert kind is RefusalKind.ORIGIN and "time origin" in text and ">= 0 s" in text
     assert g.check(0.006, 0.01, 0.05) is None
-    assert "finite" in (g.check(math.nan, 0.01, 0.05) or "")
+    assert "finite" in str(g.check(math.nan, 0.01, 0.05))
+
+
+def test_a_bad_command_field_is_a_refusal_that_names_it() -> None:
+    from cvt_sim.model.refusal import Refusal, RefusalKind
+
+    with pytest.raises(Refusal) as info:
+        PwmCommand(Actuator.CLUTCH, 0.06, 0.05)
+    assert info.value.kind is RefusalKind.VALUE and info.value.field == "on_time" and info.value.value == 0.06
+    assert info.value.key == "value:on_time" and "allowed [0, period = 0.05] [s]" in str(info.value)
+    with pytest.raises(Refusal) as info:
+        PwmCommand(Actuator.CLUTCH, 0.0, -1.0)
+    assert info.value.field == "period" and "(0.0, 10.0]" in info.value.allowed
+    with pytest.raises(Refusal) as info:
+        PwmCommand(7, 0.0, 0.05)  # type: ignore[arg-type]
+    assert info.value.field == "actuator" and "2 (brake)" in info.value.allowed

@@ -19,16 +19,13 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .reader import bag_counts, decoded_messages
+from ..wire.convert import stamp_ns
+from .reader import bag_counts, bag_custom_data, decoded_messages
 
 STATE_FIELDS = ("mode", "flywheel_angle", "spring_input_angle", "output_angle", "flywheel_speed",
                 "spring_input_speed", "output_speed", "spring_torque", "damper_torque", "flywheel_energy",
                 "output_energy", "spring_energy", "input_work", "load_work", "dissipated", "energy_residual",
                 "overruns", "late_commands", "watchdog_trips")
-
-
-def stamp_ns(msg: Any) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
 @dataclass
@@ -171,6 +168,17 @@ def energy_balance(run: Run) -> dict[str, float]:
             "relative_residual": (d_stored - d_net) / scale, "plant_residual_J": float(s["energy_residual"][-1])}
 
 
+def losses(bag: str | Path) -> dict[str, Any]:
+    """What the recorder counted as lost (from metadata.yaml); ``counted`` is False for a bag it did not write."""
+    custom = bag_custom_data(bag)
+    if "lost_messages" not in custom:
+        return {"counted": False}
+    prefix = "lost_messages."
+    return {"counted": True, "total": int(custom["lost_messages"]),
+            "per_topic": {k[len(prefix):]: int(v) for k, v in custom.items() if k.startswith(prefix)},
+            "topics_without_messages": [t for t in custom.get("topics_without_messages", "").split(",") if t]}
+
+
 def analyze(bag: str | Path, out: str | Path | None = None) -> dict[str, Any]:
     """The report as a dict; with ``out``, also PNG plots and a CSV of the samples there."""
     run = load_run(bag)
@@ -182,6 +190,7 @@ def analyze(bag: str | Path, out: str | Path | None = None) -> dict[str, Any]:
         "energy_balance": energy_balance(run),
         "timing": timing_figures(run),
         "message_counts": run.counts,
+        "losses": losses(bag),
         "parameters": run.parameters,
     }
     if out is not None:
@@ -230,5 +239,15 @@ def print_report(r: dict[str, Any]) -> None:
               f"{t['receive_jitter_p99_s'] * 1e3:.3f} ms; {t['sim_s_per_wall_s']:.2f} simulated s per wall s; "
               f"overruns {t['overruns']}, late commands {t['late_commands']}, watchdog trips {t['watchdog_trips']}")
     print("messages: " + ", ".join(f"{k} {v}" for k, v in sorted(r["message_counts"].items())))
+    lost = r["losses"]
+    if not lost["counted"]:
+        print("losses: not counted (a bag this recorder did not write, or recovered)")
+    elif lost["total"] or lost["topics_without_messages"]:
+        per = ", ".join(f"{k} {v}" for k, v in sorted(lost["per_topic"].items()))
+        none = ", ".join(lost["topics_without_messages"])
+        print(f"LOSSES: {lost['total']} messages lost ({per or 'none per topic'})"
+              + (f"; nothing recorded on {none}" if none else ""))
+    else:
+        print("losses: none (counted from the writers' sequence numbers)")
     if "csv" in r:
         print(f"samples CSV: {r['csv']}; plots: {', '.join(r['plots'])}")

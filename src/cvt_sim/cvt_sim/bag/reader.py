@@ -121,6 +121,18 @@ def bag_topics(bag: str | Path) -> dict[str, tuple[str, list[dict[str, Any]]]]:
     return {ch.topic: (summary.schemas[ch.schema_id].name, _qos(ch)) for ch in summary.channels.values()}
 
 
+def bag_custom_data(bag: str | Path) -> dict[str, str]:
+    """``custom_data`` of the bag's ``metadata.yaml`` (the recorder's loss counts); {} without one."""
+    p = Path(bag)
+    meta = (p if p.is_dir() else p.parent) / "metadata.yaml"
+    if not meta.is_file():
+        return {}
+    doc = yaml.safe_load(meta.read_text(encoding="utf-8"))
+    info = doc.get("rosbag2_bagfile_information", {}) if isinstance(doc, dict) else {}
+    custom = info.get("custom_data") if isinstance(info, dict) else None
+    return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
+
+
 def bag_counts(bag: str | Path) -> dict[str, int]:
     """Per-topic message counts from the MCAP summary."""
     with mcap_file(bag).open("rb") as f:
@@ -130,5 +142,5 @@ def bag_counts(bag: str | Path) -> dict[str, int]:
     return {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
 
 
-__all__ = ["RawMessage", "TopicInfo", "bag_counts", "bag_topics", "decoded_messages", "mcap_file", "raw_messages",
-           "recover", "write_metadata"]
+__all__ = ["RawMessage", "TopicInfo", "bag_counts", "bag_custom_data", "bag_topics", "decoded_messages", "mcap_file",
+           "raw_messages", "recover", "write_metadata"]

@@ -4,11 +4,10 @@ The plant's parameters come from the recorded ``/cvt/parameters``. The PWM
 commands are the ones each period report says were applied: in real time
 when a command arrives is not reproducible, what it did is (the watchdog's
 releases included); for lockstep they are checked against the recorded
-``/cvt/pwm_cmd`` stream (the k-th command runs period k). Samples
-are stepped with the same calls, in the same floating-point order, as the
-plant node makes, so a lockstep recording is reproduced bit for bit.
+``/cvt/pwm_cmd`` stream (the k-th command runs period k). Every period is
+stepped by :func:`cvt_sim.model.engine.run_period`, the plant node's own
+stepping in both clocks, so a recording is reproduced bit for bit.
 """
-
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -17,7 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from ..model import Actuator, Parameters, Plant, PwmCommand
+from ..model import Parameters, Plant, PwmCommand
+from ..model.engine import run_period
+from ..model.modes import FloatArray
+from ..wire.convert import command_from_msg
 from .analyze import load_run
 
 COMPARED = ("flywheel_angle", "output_angle", "flywheel_speed", "output_speed", "spring_input_angle")
@@ -34,11 +36,6 @@ class Comparison:
     def as_dict(self) -> dict[str, Any]:
         return {"clock_mode": self.clock_mode, "periods": self.periods, "samples": self.samples,
                 "identical": self.identical, "max_abs_deviation": self.max_abs_deviation}
-
-
-def _command(msg: Any) -> PwmCommand:
-    return PwmCommand(Actuator(int(msg.actuator)), float(msg.on_time), float(msg.period),
-                      float(msg.torque_reference))
 
 
 def resimulate(bag: str | Path) -> Comparison:
@@ -58,8 +55,8 @@ def resimulate(bag: str | Path) -> Comparison:
     missing = [k for k in range(1, n_periods) if k not in by_period]
     if missing:
         raise ValueError(f"{bag}: period reports missing for periods {missing[:5]}: cannot resimulate")
-    commands = [_command(by_period[k]) for k in range(1, n_periods)]  # period k's applied PWM command
-    issued = [_command(m) for _, m in run.commands]
+    commands = [command_from_msg(by_period[k]) for k in range(1, n_periods)]  # period k's applied PWM command
+    issued = [command_from_msg(m) for _, m in run.commands]
     if mode == "lockstep" and len(issued) >= len(commands) and issued[:len(commands)] != commands:
         raise ValueError(f"{bag}: the recorded /cvt/pwm_cmd stream differs from the commands the reports "
                          "say were applied")
@@ -67,10 +64,7 @@ def resimulate(bag: str | Path) -> Comparison:
     rows = np.column_stack([run.state[f] for f in COMPARED])
     recorded = {round((int(ns) - epoch) / sample_ns): rows[i] for i, ns in enumerate(run.state_stamp_ns)}
     plant = Plant(params, PwmCommand(period=params.pwm_period))
-    if mode == "lockstep":
-        sim = _lockstep(plant, commands, n_periods, sample_ns)
-    else:
-        sim = _realtime(plant, commands, n_periods, sample_ns)
+    sim = _replayed(plant, commands, n_periods, sample_ns)
     common = sorted(set(sim) & set(recorded))
     if not common:
         raise ValueError(f"{bag}: no recorded state sample falls in the resimulated span")
@@ -81,40 +75,11 @@ def resimulate(bag: str | Path) -> Comparison:
                       {f: float(d) for f, d in zip(COMPARED, dev, strict=True)})
 
 
-def _row(plant: Plant) -> np.ndarray:
-    x = plant.sample().state[0]
-    return np.array([x[0], x[1], x[2], x[3], x[4]])
-
-
-def _lockstep(plant: Plant, commands: list[PwmCommand], n_periods: int, sample_ns: int) -> dict[int, np.ndarray]:
-    """The lockstep node's loop: period k runs the k-th command; samples on idx * (sample_ns / 1e9)."""
-    sim: dict[int, np.ndarray] = {}
-    sample_s = sample_ns / 1e9
-    index = 0
+def _replayed(plant: Plant, commands: list[PwmCommand], n_periods: int, sample_ns: int) -> dict[int, FloatArray]:
+    """The states of every sample by grid index: period k run with the k-th command, as the node runs it."""
+    sim: dict[int, FloatArray] = {}
     for k in range(min(n_periods, len(commands) + 1)):
-        if k > 0:
-            plant.apply_at_boundary(commands[k - 1])
-        end_ns = plant.period_start_ns + plant.command.period_ns
-        while round(index * sample_s * 1e9) < end_ns:
-            plant.advance_to(max(index * sample_s, plant.time))
-            sim[index] = _row(plant)
-            index += 1
-        plant.advance_to(end_ns / 1e9)
+        run = run_period(plant, sample_ns, commands[k - 1] if k > 0 else None)
+        for t, x in zip((run.times_ns // sample_ns).tolist(), run.samples.state, strict=True):
+            sim[t] = x
     return sim
-
-
-def _realtime(plant: Plant, commands: list[PwmCommand], n_periods: int, sample_ns: int) -> dict[int, np.ndarray]:
-    """The real-time node's stepping: sample k at k * sample_ns / 1e9; a period's command is
-    pending before its boundary is crossed (as a command that arrived in time is)."""
-    sim: dict[int, np.ndarray] = {}
-    index = 0
-    while True:
-        t = index * sample_ns / 1e9
-        if round(t * 1e9) >= plant.period_start_ns + plant.command.period_ns:  # this step crosses a boundary
-            nxt = plant.period_index + 1
-            if nxt >= n_periods or nxt > len(commands):
-                return sim
-            plant.set_command(commands[nxt - 1])
-        plant.advance_to(max(t, plant.time))
-        sim[index] = _row(plant)
-        index += 1

@@ -20,7 +20,7 @@ from typing import IO, Any
 import yaml
 from mcap.writer import CompressionType, Writer
 
-from .msgdefs import full_definition, normalize
+from ..wire.msgdefs import full_definition, normalize
 
 ROS_DISTRO = "kilted"
 METADATA_VERSION = 9
@@ -54,8 +54,9 @@ def qos_yaml(profiles: list[dict[str, Any]]) -> str:
     return yaml.safe_dump(profiles, sort_keys=False).strip() if profiles else ""
 
 
-def metadata_document(name: str, stats: BagStats, *, compression: str = "zstd") -> dict[str, Any]:
-    """The ``metadata.yaml`` content (rosbag2 format version 9)."""
+def metadata_document(name: str, stats: BagStats, *, compression: str = "zstd",
+                      custom: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The ``metadata.yaml`` content (rosbag2 format version 9); ``custom`` joins its custom_data."""
     path = f"{name}_0.mcap"
     duration = max(stats.end_ns - stats.start_ns, 0)
     return {"rosbag2_bagfile_information": {
@@ -76,13 +77,14 @@ def metadata_document(name: str, stats: BagStats, *, compression: str = "zstd") 
         "relative_file_paths": [path],
         "files": [{"path": path, "starting_time": {"nanoseconds_since_epoch": stats.start_ns},
                    "duration": {"nanoseconds": duration}, "message_count": stats.message_count}],
-        "custom_data": {"writer": "cvt_sim", "chunk_compression": compression},
+        "custom_data": {"writer": "cvt_sim", "chunk_compression": compression, **(custom or {})},
         "ros_distro": ROS_DISTRO,
     }}
 
 
-def write_metadata(directory: Path, name: str, stats: BagStats, *, compression: str = "zstd") -> str:
-    text = yaml.safe_dump(metadata_document(name, stats, compression=compression), sort_keys=False)
+def write_metadata(directory: Path, name: str, stats: BagStats, *, compression: str = "zstd",
+                   custom: Mapping[str, str] | None = None) -> str:
+    text = yaml.safe_dump(metadata_document(name, stats, compression=compression, custom=custom), sort_keys=False)
     tmp = directory / "metadata.yaml.tmp"
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(directory / "metadata.yaml")  # never a half-written metadata file
@@ -154,8 +156,8 @@ class BagWriter:
         st = self.stats
         if st.start_ns == 0 or log_time < st.start_ns:
             st.start_ns = log_time
-        st.end_ns = max(st.end_ns, log_time)
-        self.flush_if_due()
+        if log_time > st.end_ns:
+            st.end_ns = log_time
 
     def flush_if_due(self) -> None:
         """Close the chunk in progress if it is older than ``flush_interval`` (bounded loss on a kill)."""
@@ -164,20 +166,24 @@ class BagWriter:
             self._writer.flush()  # type: ignore[no-untyped-call]
             self._last_flush = now
 
-    def finish(self, extra_metadata: Mapping[str, str] | None = None) -> BagStats:
-        """Close the MCAP file (summary, rosbag2 metadata record) and write ``metadata.yaml``."""
+    def finish(self, custom: Mapping[str, str] | None = None) -> BagStats:
+        """Close the MCAP file (summary, rosbag2 metadata record) and write ``metadata.yaml``.
+
+        ``custom``: string pairs for metadata.yaml's ``custom_data`` (and an MCAP
+        metadata record ``cvt_sim``), such as the losses the recorder counted.
+        """
         w = self._require()
-        text = yaml.safe_dump(metadata_document(self.name, self.stats, compression=self.compression),
+        text = yaml.safe_dump(metadata_document(self.name, self.stats, compression=self.compression, custom=custom),
                               sort_keys=False)
         w.add_metadata("rosbag2", {"serialized_metadata": text})
-        if extra_metadata:
-            w.add_metadata("cvt_sim", dict(extra_metadata))
+        if custom:
+            w.add_metadata("cvt_sim", dict(custom))
         w.finish()  # type: ignore[no-untyped-call]
         assert self._file is not None
         self._file.close()
         self._writer = None
         self._file = None
-        write_metadata(self.directory, self.name, self.stats, compression=self.compression)
+        write_metadata(self.directory, self.name, self.stats, compression=self.compression, custom=custom)
         return self.stats
 
     def _require(self) -> Writer:

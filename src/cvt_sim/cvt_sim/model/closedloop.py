@@ -5,8 +5,8 @@ start of period k, from the state there advanced exactly (with period k's
 command) to the boundary, as the ``controller`` node does with the first
 sample of each period. The paper's rules see the reference's present value
 (a setpoint topic); ``predictive`` sees a preview of it (the setpoint
-node's ``/cvt/torque_preview``). For tests and notebooks; the benchmark
-runs the real nodes.
+node's ``/cvt/torque_preview``). The plant steps with :func:`.engine.run_period`,
+as the plant node does. For tests and notebooks; the benchmark runs the real nodes.
 """
 
 from __future__ import annotations
@@ -17,9 +17,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .commands import PwmCommand
+from .engine import run_period
 from .modes import W1, W3, FloatArray
 from .params import Parameters
-from .plant import PeriodReport, Plant, sample_grid
+from .plant import Plant
+from .report import PeriodReport
 from .roadload import state_of_charge
 from .strategy import ControllerSettings, PwmController, Strategy
 
@@ -55,6 +57,7 @@ def run_closed_loop(params: Parameters, reference: Callable[[float], float], dur
     ctrl = PwmController(settings)
     sees_ahead = settings.strategy is Strategy.PREDICTIVE if preview is None else preview
     plant = Plant(params, PwmCommand(period=params.pwm_period))
+    sample_ns = round(sample_interval * 1e9)
     reports: list[PeriodReport] = []
     solve: list[float] = []
     cols: list[FloatArray] = []
@@ -70,10 +73,9 @@ def run_closed_loop(params: Parameters, reference: Callable[[float], float], dur
             ref = (lambda tau, v=held: v)
         cmd = ctrl.decide(model, ref, params.pwm_period)
         solve.append(ctrl.last_solve_time)
-        ts = sample_grid(plant.time, plant.period_end, sample_interval)
-        res = plant.advance_to(plant.period_end, ts)
-        reports.extend(res.periods)
-        s = res.samples
+        run = run_period(plant, sample_ns)
+        reports.append(run.report)
+        s = run.samples
         if len(s):
             cols.append(np.vstack([s.time, s.spring_torque, s.state[:, W1], s.state[:, W3]]))
         plant.apply_at_boundary(cmd)

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 from .modes import Actuator
 from .params import FIELD_BY_NAME
+from .refusal import Refusal, RefusalKind
 
 
 @dataclass(frozen=True)
@@ -25,23 +26,27 @@ class PwmCommand:
     _period_ns: int = field(init=False, repr=False, compare=False, default=0)
 
     def __post_init__(self) -> None:
+        """Every field checked; a bad one raises a :class:`Refusal` naming it and its range."""
         try:
             object.__setattr__(self, "actuator", Actuator(self.actuator))
         except ValueError:
-            raise ValueError(
-                f"actuator = {self.actuator!r} is not allowed: one of "
-                + ", ".join(f"{a.value} ({a.name.lower()})" for a in Actuator)
-            ) from None
-        period = FIELD_BY_NAME["pwm_period"].check(self.period)
+            allowed = "one of " + ", ".join(f"{a.value} ({a.name.lower()})" for a in Actuator)
+            raise Refusal(RefusalKind.VALUE, "actuator", self.actuator, allowed,
+                          f"actuator = {self.actuator!r} is not allowed: {allowed}") from None
+        try:
+            period = FIELD_BY_NAME["pwm_period"].check(self.period)
+        except Refusal as exc:
+            raise Refusal(RefusalKind.VALUE, "period", exc.value, exc.allowed, str(exc)) from None
         object.__setattr__(self, "period", period)
         on = self.on_time
         if isinstance(on, bool) or not isinstance(on, (int, float)) or not math.isfinite(on) \
                 or not 0.0 <= on <= period:
-            raise ValueError(f"on_time = {on!r} is out of range: allowed [0, period = {period!r}] [s]")
+            raise Refusal(RefusalKind.VALUE, "on_time", on, f"[0, period = {period!r}] [s]")
         object.__setattr__(self, "on_time", float(on))
         ref = self.torque_reference
         if isinstance(ref, bool) or not isinstance(ref, (int, float)) or not math.isfinite(ref):
-            raise ValueError(f"torque_reference = {ref!r} must be a finite number [N*m]")
+            raise Refusal(RefusalKind.VALUE, "torque_reference", ref, "finite numbers [N*m]",
+                          f"torque_reference = {ref!r} must be a finite number [N*m]")
         object.__setattr__(self, "torque_reference", float(ref))
         # Computed once: the plant asks for it for every period it runs.
         object.__setattr__(self, "_period_ns", max(1, round(period * 1e9)))

@@ -20,12 +20,22 @@ from typing import Any
 
 import yaml
 
+from .refusal import Refusal, RefusalKind
+
 INF = math.inf
 
 
 @dataclass(frozen=True)
 class FieldSpec:
-    """Unit, meaning and allowed closed/open interval of one parameter."""
+    """One setting: name, unit, meaning, type, default and allowed values.
+
+    The model's fields (:data:`FIELDS`, defaults from the parameter file)
+    and every node parameter are rows of such tables; nodes build their ROS
+    parameter descriptors from them and validate every value with
+    :meth:`check`, so each range is written once. Numbers lie in the
+    closed or open interval [low, high]; strings, where ``choices`` are
+    given, are one of them.
+    """
 
     name: str
     unit: str
@@ -34,29 +44,83 @@ class FieldSpec:
     high: float = INF
     low_inclusive: bool = True
     high_inclusive: bool = True
+    kind: type = float          # float, int, bool, str, or list (of floats or of strings: see default)
+    default: Any = None         # None: the model's fields take theirs from the parameter file
+    choices: tuple[str, ...] = ()
+    read_only: bool = False     # a node parameter that cannot change while the node runs
+    attr: str = ""              # the core record's field it sets, where not ``name``
 
     def range_text(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        if self.kind is bool:
+            return "true or false"
+        if self.kind is str:
+            return "any text"
         lo = "[" if self.low_inclusive else "("
         hi = "]" if self.high_inclusive else ")"
-        return f"{lo}{_fmt(self.low)}, {_fmt(self.high)}{hi}"
+        text = f"{lo}{_fmt(self.low)}, {_fmt(self.high)}{hi}"
+        return ("integers " + text) if self.kind is int else text
 
-    def check(self, value: Any) -> float:
-        """Return ``value`` as float, or raise ValueError naming the field and range."""
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(
-                f"{self.name}: expected a number [{self.unit}] in {self.range_text()}, "
-                f"got {type(value).__name__} {value!r}"
-            )
-        v = float(value)
+    def allows(self, v: float) -> bool:
         ok = math.isfinite(v)
         ok = ok and (v >= self.low if self.low_inclusive else v > self.low)
-        ok = ok and (v <= self.high if self.high_inclusive else v < self.high)
-        if not ok:
-            raise ValueError(
-                f"{self.name} = {v!r} is out of range: allowed {self.range_text()} "
-                f"[{self.unit}], finite ({self.description})"
-            )
+        return ok and (v <= self.high if self.high_inclusive else v < self.high)
+
+    def check(self, value: Any) -> Any:
+        """``value`` as this setting's type, or a ValueError naming the field and what is allowed."""
+        if self.kind is list:
+            return self._check_list(value)
+        if self.kind is bool:
+            if not isinstance(value, bool):
+                raise self._refuse(value, f"{self.name}: expected true or false, got {type(value).__name__} {value!r}")
+            return value
+        if self.kind is str:
+            if not isinstance(value, str):
+                raise self._refuse(value, f"{self.name}: expected text, got {type(value).__name__} {value!r}")
+            if self.choices and value not in self.choices:
+                raise self._refuse(value, f"{self.name} = {value!r} is not allowed: {self.range_text()}")
+            return value
+        number = value if self.kind is float else None
+        if self.kind is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise self._refuse(value, f"{self.name}: expected an integer [{self.unit}] in {self.range_text()}, "
+                                          f"got {type(value).__name__} {value!r}")
+            number = value
+        if isinstance(number, bool) or not isinstance(number, (int, float)):
+            raise self._refuse(value, f"{self.name}: expected a number [{self.unit}] in {self.range_text()}, "
+                                      f"got {type(value).__name__} {value!r}")
+        v = int(number) if self.kind is int else float(number)
+        if not self.allows(float(v)):
+            raise self._refuse(v, f"{self.name} = {v!r} is out of range: allowed {self.range_text()} "
+                                  f"[{self.unit}], finite ({self.description})")
         return v
+
+    def _refuse(self, value: Any, message: str) -> Refusal:
+        return Refusal(RefusalKind.VALUE, self.name, value, f"{self.range_text()} [{self.unit}]", message)
+
+    def _check_list(self, value: Any) -> list[Any]:
+        if not isinstance(value, (list, tuple)):
+            raise self._refuse(value, f"{self.name}: expected a list, got {type(value).__name__} {value!r}")
+        texts = bool(self.default) and all(isinstance(d, str) for d in self.default)
+        out: list[Any] = []
+        for i, v in enumerate(value):
+            if texts:
+                if not isinstance(v, str):
+                    raise self._refuse(value, f"{self.name}[{i}]: expected text, got {type(v).__name__} {v!r}")
+                out.append(v)
+            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not self.allows(float(v)):
+                raise self._refuse(value, f"{self.name}[{i}] = {v!r} is out of range: allowed finite numbers "
+                                          f"in {self.range_text()} [{self.unit}]")
+            else:
+                out.append(float(v))
+        return out
+
+
+def settings_from(table: tuple[FieldSpec, ...], values: Mapping[str, Any]) -> dict[str, Any]:
+    """The checked value of every row of ``table`` from ``values`` (keyed by name; missing: the default),
+    keyed by the row's ``attr`` (or name): the keyword arguments of the core record the table describes."""
+    return {(spec.attr or spec.name): spec.check(values.get(spec.name, spec.default)) for spec in table}
 
 
 def _fmt(x: float) -> str:

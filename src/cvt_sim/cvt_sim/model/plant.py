@@ -180,14 +180,19 @@ class Plant:
         """Queue a command; it takes effect at the next period boundary."""
         self.pending = command
 
-    def apply_at_boundary(self, command: PwmCommand) -> None:
-        """At a period start: run this period with ``command``; elsewhere: queue it for the next."""
+    def apply_at_boundary(self, command: PwmCommand) -> ModeChange | None:
+        """At a period start: run this period with ``command``; elsewhere: queue it for the next.
+
+        Returns the mode change the command makes at once, if any.
+        """
         if self.offset != 0.0:
             self.set_command(command)
-            return
+            return None
         self.command = command
         self.pending = None
+        before = len(self._changes)
         self._set_mode(self._settle(self._actuator_on()), "command")
+        return self._changes[-1] if len(self._changes) > before else None
 
     def set_torques(self, *, load_torque: float | None = None, input_torque: float | None = None) -> None:
         """Change Tout / Tin [N*m] from the current instant on."""

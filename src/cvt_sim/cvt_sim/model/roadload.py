@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import overload
 
+from .modes import FloatArray
 from .params import Parameters
 
 GRAVITY = 9.80665  # [m/s^2], standard
@@ -73,6 +75,10 @@ def load_torque(p: Parameters, output_speed: float) -> float:
     return p.load_torque + RoadLoad.from_params(p).torque(output_speed)
 
 
-def state_of_charge(p: Parameters, flywheel_speed: float) -> float:
-    """Flywheel energy as a fraction of its energy at ``flywheel_rated_speed`` [-]."""
+@overload
+def state_of_charge(p: Parameters, flywheel_speed: float) -> float: ...
+@overload
+def state_of_charge(p: Parameters, flywheel_speed: FloatArray) -> FloatArray: ...
+def state_of_charge(p: Parameters, flywheel_speed: float | FloatArray) -> float | FloatArray:
+    """Flywheel energy as a fraction of its energy at ``flywheel_rated_speed`` [-] (of a speed or an array)."""
     return (flywheel_speed / p.flywheel_rated_speed) ** 2
