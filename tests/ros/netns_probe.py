@@ -17,7 +17,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS
+from cvt_sim.nodes.qos import COMMAND_QOS, STREAM_QOS
 from cvt_sim_interfaces.msg import CycleReport, PlantState
 
 

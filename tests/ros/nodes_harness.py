@@ -21,8 +21,8 @@ rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launc
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from cvt_sim.bag.analyze import stamp_ns  # noqa: E402
-from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS  # noqa: E402
+from cvt_sim.nodes.qos import COMMAND_QOS, STREAM_QOS  # noqa: E402
+from cvt_sim.wire.convert import stamp_ns  # noqa: E402
 from cvt_sim_interfaces.msg import CycleReport, PlantState  # noqa: E402
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

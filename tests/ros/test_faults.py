@@ -26,7 +26,8 @@ from mcap.stream_reader import StreamReader  # noqa: E402
 from nodes_harness import Nodes, Probe, exe  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from cvt_sim.nodes.common import COMMAND_QOS, stamp_from_ns  # noqa: E402
+from cvt_sim.nodes.base import ros_time as stamp_from_ns  # noqa: E402
+from cvt_sim.nodes.qos import COMMAND_QOS  # noqa: E402
 from cvt_sim_interfaces.msg import PwmCommand  # noqa: E402
 
 STATE_FLOATS = ("flywheel_angle", "spring_input_angle", "output_angle", "flywheel_speed", "spring_input_speed",
@@ -134,7 +135,7 @@ def test_bad_parameter_files_fail_clearly(tmp_path: Path) -> None:
         "spring_rate: stiff": "spring_rate",                                                    # mistyped
         "damping_rate: -1.0": "damping_rate",                                                   # out of range
         "spring_rate: 0.0": "spring_rate = 0.0 is out of range: allowed (0.0, inf]",            # model range
-        "fault_drop_probability: 2.0": "fault_drop_probability = 2.0 is out of range: allowed [0, 1]",
+        "fault_drop_probability: 2.0": "fault_drop_probability = 2.0 is out of range: allowed [0.0, 1.0]",
     }
     for body, expected in cases.items():
         f = tmp_path / "p.yaml"
@@ -175,7 +176,7 @@ FLOOD = """
 import sys, time, rclpy
 from rclpy.node import Node
 from std_msgs.msg import Float64
-from cvt_sim.nodes.common import COMMAND_QOS
+from cvt_sim.nodes.qos import COMMAND_QOS
 rclpy.init()
 n = Node("setpoint_flood")
 pub = n.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)

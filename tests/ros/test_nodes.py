@@ -21,7 +21,7 @@ from nodes_harness import Nodes, Probe, exe
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 
-from cvt_sim.bag.analyze import stamp_ns
+from cvt_sim.wire.convert import stamp_ns
 
 
 def _driven_periods(probe: Probe, ref: float, n: int, timeout: float = 40.0) -> list[Any]:
@@ -267,7 +267,7 @@ def test_setpoint_repeats_its_preview_while_simulated_time_stands_still(nodes: N
     from builtin_interfaces.msg import Time
     from rosgraph_msgs.msg import Clock
 
-    from cvt_sim.nodes.common import LATEST_QOS
+    from cvt_sim.nodes.qos import LATEST_QOS
     from cvt_sim_interfaces.msg import TorquePreview
 
     probe = Probe("probe_preview_repeat")

@@ -31,8 +31,8 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from cvt_sim.bag.analyze import stamp_ns  # noqa: E402
-from cvt_sim.nodes.common import STREAM_QOS  # noqa: E402
+from cvt_sim.nodes.qos import STREAM_QOS  # noqa: E402
+from cvt_sim.wire.convert import stamp_ns  # noqa: E402
 from cvt_sim_interfaces.msg import PlantState  # noqa: E402
 
 SECONDS = 60.0

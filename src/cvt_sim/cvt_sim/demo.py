@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from cvt_sim_interfaces.msg import CycleReport, PlantState
 
-    from .nodes.common import STREAM_QOS
+    from .nodes.qos import STREAM_QOS
 
     env = dict(os.environ)
     env.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 200)))

@@ -41,32 +41,24 @@ from typing import Any
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
+from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
+from rclpy.timer import Timer
 from std_msgs.msg import Float64
 
 from cvt_sim_interfaces.msg import PlantState, TorquePreview
 from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
-from ..bag.analyze import stamp_ns
 from ..model import Plant, PwmCommand
+from ..model.params import FIELDS
 from ..model.predictive import PredictiveSettings
 from ..model.preview import Preview
 from ..model.strategy import ControllerSettings, PeriodMode, PwmController, Reference, Strategy, parse_enum
 from ..model.switching import ActuatorLimits, AdaptivePeriod
-from .common import (
-    COMMAND_QOS,
-    LATEST_QOS,
-    REALTIME_CONTROL_QOS,
-    STREAM_QOS,
-    RateLimitedLog,
-    accepted,
-    check_unknown_overrides,
-    declare_model_parameters,
-    refused,
-    run_node,
-    validate_changes,
-)
+from ..wire.convert import StateSample, Wire, stamp_ns, state_sample
+from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, ros_time, run_node
+from .qos import COMMAND_QOS, LATEST_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
 
 PREVIEW_KEEP = 2.0  # [s] of points kept from earlier previews
 # [s] of wall time a lockstep answer waits for a preview reaching its reference: a
@@ -88,10 +80,10 @@ TUNING: dict[str, tuple[Any, str]] = {
 }
 
 
-class ControllerNode(Node):
+class ControllerNode(CvtNode):
     def __init__(self) -> None:
         super().__init__("controller")
-        self.params = declare_model_parameters(self)
+        self.params = self.declare_model()
         self.declare_parameter("strategy", "threshold", ParameterDescriptor(
             description=f"on-time rule: one of {', '.join(STRATEGIES)}"))
         self.declare_parameter("threshold_margin", 0.01, ParameterDescriptor(
@@ -102,8 +94,8 @@ class ControllerNode(Node):
         self.model = Plant(self.params)
         self.preview: Preview | None = None  # merged: the newest and up to PREVIEW_KEEP before it
         self.preview_length = 0.0  # the newest preview's span [s]
-        self.waiting: tuple[PlantState, float] | None = None  # lockstep: an answer held for a preview, since
-        self.backlog: list[PlantState] = []  # states that arrived meanwhile, answered in order after it
+        self.waiting: tuple[StateSample, float] | None = None  # lockstep: an answer held for a preview, since
+        self.backlog: list[StateSample] = []  # states that arrived meanwhile, answered in order after it
         self.preview_waits = 0
         self.preview_stalled = False  # a wait timed out: none again until a preview arrives
         self.solves = 0
@@ -117,23 +109,26 @@ class ControllerNode(Node):
         self.current = PwmCommand(period=self.params.pwm_period)
         self.log = RateLimitedLog(self)
         self.pub = self.create_publisher(PwmCommandMsg, "/cvt/pwm_cmd", COMMAND_QOS)
+        self.unsent: PwmCommandMsg | None = None  # a command waiting for the plant's reader to match
+        self.unsent_timer: Timer | None = None
         # The state first (the executor serves subscriptions in creation order), and
         # only the latest setpoint kept: a flood of setpoints never delays a command.
         # On simulated time (lockstep) every state and preview must arrive; in real
         # time a lost one must not stall the ones behind it. Setpoints are events
         # (one may be published once): reliable either way.
         control = STREAM_QOS if self.sim_time else REALTIME_CONTROL_QOS
-        self.create_subscription(PlantState, "/cvt/state", self.on_state, control)
+        # Raw, and drained whole on each wake-up: one executor round per message cost more
+        # than everything else the controller does (in lockstep, twenty thousand a second).
+        self.wire = Wire()
+        self.state_sub = self.create_subscription(PlantState, "/cvt/state", self.on_state_data, control, raw=True)
         self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
         self.create_subscription(TorquePreview, "/cvt/torque_preview", self.on_preview,
                                  LATEST_QOS if self.sim_time else REALTIME_CONTROL_QOS)
         if self.sim_time:
-            from rclpy.clock import Clock, ClockType
-
             # Wall time: simulated time stands still while the plant waits for us.
             self.create_timer(0.05, self.check_wait, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.add_on_set_parameters_callback(self.on_set_parameters)
-        check_unknown_overrides(self)
+        self.refuse_unknown_overrides()
         s = self.ctrl.settings
         period = (f"adaptive period [{s.adaptive.min_period:g}, {s.adaptive.max_period:g}] s" if s.adapts
                   else f"period {self.params.pwm_period:g} s")
@@ -160,9 +155,11 @@ class ControllerNode(Node):
                     return refused(str(exc))
             if p.name == "threshold_margin" and not (isinstance(p.value, float) and 0.0 <= p.value <= 1.0):
                 return refused(f"threshold_margin = {p.value!r} is out of range: allowed [0, 1]")
-        new, reason = validate_changes(self.params, params)
-        if new is None:
-            return refused(reason)
+        try:
+            model = checked_changes(FIELDS, params)
+            new = self.params.replace(**model) if model else self.params
+        except ValueError as exc:
+            return refused(str(exc))
         for p in params:
             if p.name == "strategy":
                 self.ctrl.settings.strategy = Strategy(str(p.value))
@@ -277,24 +274,34 @@ class ControllerNode(Node):
             self.preview_stalled = True
             self.resume(forced=True)
 
-    def _times(self, msg: PlantState) -> tuple[float, float, float]:
+    def on_state_data(self, data: bytes) -> None:
+        """A serialized state, then every one already queued behind it."""
+        self.on_state(self._decoded(data))
+        sub = self.state_sub
+        with sub.handle:
+            while (got := sub.handle.take_message(PlantState, True)) is not None:
+                self.on_state(self._decoded(got[0]))
+
+    def _decoded(self, data: bytes) -> StateSample:
+        rec = self.wire.state_record(data)
+        return state_sample(rec if rec is not None else deserialize_message(data, PlantState))
+
+    def _times(self, msg: StateSample) -> tuple[float, float, float]:
         """(sample time, next boundary, reference horizon) [s] of an answer to ``msg``."""
         s = self.ctrl.settings
         horizon = s.adaptive.max_period * (s.predictive.horizon if s.strategy is Strategy.PREDICTIVE else 1)
-        return (float(msg.period_start) + float(msg.time_in_period), float(msg.period_start) + self.current.period,
-                horizon)
+        return msg.time, msg.period_start + self.current.period, horizon
 
-    def on_state(self, msg: PlantState) -> None:
+    def on_state(self, msg: StateSample) -> None:
         if self.waiting is not None:
             self.backlog.append(msg)
             return
-        k = int(msg.period_index)
-        stamp = stamp_ns(msg)
+        k = msg.period_index
+        stamp = msg.stamp_ns
         # The plant's time origin: stamp less its simulated time. A reset or a
         # restarted plant moves it (or sends the period index back): it runs no
         # command of ours now.
-        t_now = float(msg.period_start) + float(msg.time_in_period)  # the sample's simulated time [s]
-        epoch = stamp - round(t_now * 1e9)
+        epoch = stamp - round(msg.time * 1e9)
         moved = self.epoch is not None and abs(epoch - self.epoch) > 0.5e9 * self.current.period
         if k < self.sent_for or moved:
             self.get_logger().info(f"plant restarted or reset (period {self.sent_for} -> {k}, time origin moved "
@@ -312,17 +319,15 @@ class ControllerNode(Node):
             return
         self.answer(msg)
 
-    def answer(self, msg: PlantState) -> None:
+    def answer(self, msg: StateSample) -> None:
         """The command for the period after the one ``msg`` is in: predicted, decided, published."""
-        k = int(msg.period_index)
+        k = msg.period_index
         t_now, t_next, horizon = self._times(msg)
-        x = np.array([msg.flywheel_angle, msg.output_angle, msg.flywheel_speed, msg.output_speed,
-                      msg.spring_input_angle])
         model = self.model
         model.reset(self.current)  # the command the plant is running now (sent a period ago)
         model.set_torques(load_torque=msg.load_torque, input_torque=msg.input_torque)
         model.offset = min(float(msg.time_in_period), self.current.period)
-        model.set_state(x)
+        model.set_state(msg.state)
         # Where will the machine be when the next period starts? (advance_to closes
         # the period there, so the model then stands at that period's start.)
         model.advance_to(model.period_end)
@@ -344,18 +349,38 @@ class ControllerNode(Node):
                           f"{self.ctrl.worst_solve_time * 1e3:.1f} ms); raise min_pwm_period or lower horizon")
         self.current = cmd
         out = PwmCommandMsg()
-        out.header.stamp = self.get_clock().now().to_msg()
+        # Stamped with when it was computed: on simulated time that is the sample's
+        # instant (the plant waits meanwhile), which makes a lockstep run's commands
+        # the same however /clock reached this node; in real time the ROS clock.
+        out.header.stamp = ros_time(msg.stamp_ns) if self.sim_time else self.get_clock().now().to_msg()
         out.actuator = int(cmd.actuator)
         out.period = cmd.period
         out.on_time = cmd.on_time
         out.torque_reference = cmd.torque_reference
-        # The plant's first sample can arrive before this writer has matched the
-        # plant's command reader; a command published then is lost and a lockstep
-        # plant waits for it forever. Wait (briefly) for the match.
-        deadline = time.monotonic() + 2.0
-        while self.pub.get_subscription_count() == 0 and time.monotonic() < deadline:
-            time.sleep(0.005)
-        self.pub.publish(out)
+        self.send(out)
+
+    def send(self, out: PwmCommandMsg) -> None:
+        """Publish, or hold until the plant's reader has matched.
+
+        The plant's first sample can arrive before this writer has matched the
+        plant's command reader; a command published then is lost, and a lockstep
+        plant would wait for it forever.
+        """
+        if self.pub.get_subscription_count() > 0:
+            self.pub.publish(out)
+            return
+        self.unsent = out
+        if self.unsent_timer is None:
+            self.unsent_timer = self.create_timer(0.005, self._send_unsent,
+                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _send_unsent(self) -> None:
+        if self.unsent is not None and self.pub.get_subscription_count() > 0:
+            self.pub.publish(self.unsent)
+            self.unsent = None
+        if self.unsent is None and self.unsent_timer is not None:
+            self.destroy_timer(self.unsent_timer)
+            self.unsent_timer = None
 
     def stop(self) -> None:
         self.get_logger().info(f"{self.solves} commands ({self.previewed} with a preview covering the horizon, "

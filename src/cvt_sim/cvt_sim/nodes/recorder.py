@@ -3,31 +3,38 @@
 Subscribes, as serialized messages (the CDR bytes, as ``ros2 bag record``
 does), to every topic matching ``topics`` (shell patterns; default every
 ``/cvt/*`` topic and ``/clock``), including topics that appear later
-(discovery is polled every ``discovery_interval_s``). Each subscription
-offers what the topic's publishers offer (reliable only if all are,
-transient-local only if all are), 1000 deep. Writes
+(discovery is polled every ``discovery_interval_s``). Each subscription is
+keep-all and offers what the topic's publishers offer (reliable only if all
+are, transient-local only if all are). Each wake-up takes everything queued
+on the subscription, not one message per executor round.
+
+Losses are counted as they happen, per topic, from the writers' sequence
+numbers (:mod:`cvt_sim.bag.losses`), logged, and written into
+``metadata.yaml``'s ``custom_data``. Writes
 ``<bag_directory>/<name>/<name>_0.mcap`` and ``metadata.yaml``; chunks are
 closed at least every ``flush_interval_s`` (a hard kill loses at most that;
 ``cvt-sim recover BAG`` completes such a file). On SIGINT/SIGTERM it
-finishes the file and the metadata, prints the per-topic counts and exits 0.
+finishes the file and the metadata, prints the per-topic counts and exits:
+0 when complete, 3 when messages were lost or a plant stream is missing
+while its others arrived, 1 on a write error (out of disk), 2 on bad
+parameters.
 """
 
 from __future__ import annotations
 
 import fnmatch
 import importlib
-import threading
 import time
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..bag.losses import SequenceTracker
 from ..bag.writer import BagWriter
-from .common import run_node
+from ..model.params import FieldSpec
+from .base import CvtNode, RateLimitedLog, run_node
 
 _NS_MAX = {"sec": 2147483647, "nsec": 4294967295}
 
@@ -73,48 +80,55 @@ KNOWN_TOPICS = {
 }
 
 
-class RecorderNode(Node):
+# The plant's sample streams: if some arrive and another does not, the recording is broken.
+PLANT_STREAMS = ("/cvt/joint_states", "/cvt/spring_torque", "/cvt/state", "/cvt/cycle")
+EXIT_INCOMPLETE = 3
+
+SETTINGS: tuple[FieldSpec, ...] = (
+    FieldSpec("topics", "", "topic patterns to record (fnmatch); every matching topic, also later ones",
+              kind=list, default=["/cvt/*", "/clock"], read_only=True),
+    FieldSpec("bag_directory", "", "where bags go", kind=str, default="bags", read_only=True),
+    FieldSpec("name", "", "bag name; empty: cvt_<date>_<time>", kind=str, default="", read_only=True),
+    FieldSpec("discovery_interval_s", "s", "how often new topics are looked for", low=0.0, high=10.0,
+              low_inclusive=False, default=0.5, read_only=True),
+    FieldSpec("flush_interval_s", "s", "a chunk is closed at least this often: a hard kill loses at most this",
+              low=0.0, high=60.0, low_inclusive=False, default=0.5, read_only=True),
+    FieldSpec("compression", "", "chunk compression", kind=str, choices=("zstd", "lz4", "none"), default="zstd",
+              read_only=True),
+)
+
+
+class RecorderNode(CvtNode):
     def __init__(self) -> None:
         super().__init__("recorder")
-        d = self.declare_parameter
-        d("topics", ["/cvt/*", "/clock"], ParameterDescriptor(
-            description="topic patterns to record (fnmatch); every matching topic, also later ones",
-            read_only=True))
-        d("bag_directory", "bags", ParameterDescriptor(description="where bags go", read_only=True))
-        d("name", "", ParameterDescriptor(description="bag name; default cvt_<date>_<time>", read_only=True))
-        d("discovery_interval_s", 0.5, ParameterDescriptor(
-            description="how often new topics are looked for [s], (0, 10]", read_only=True))
-        d("flush_interval_s", 0.5, ParameterDescriptor(
-            description="a chunk is closed at least this often [s], (0, 60]: a hard kill loses at most this",
-            read_only=True))
-        d("compression", "zstd", ParameterDescriptor(description="chunk compression: zstd, lz4 or none",
-                                                      read_only=True))
-        g = lambda n: self.get_parameter(n).value
-        self.patterns = [str(p) for p in g("topics")]
-        name = str(g("name")) or datetime.now().strftime("cvt_%Y%m%d_%H%M%S")
-        interval = float(g("discovery_interval_s"))
-        if not 0.0 < interval <= 10.0:
-            raise ValueError(f"discovery_interval_s = {interval!r} is out of range: allowed (0, 10] [s]")
-        self.bag = BagWriter(Path(str(g("bag_directory"))) / name, flush_interval=float(g("flush_interval_s")),
-                             compression=str(g("compression")))
+        s = self.declare_settings(SETTINGS)
+        self.refuse_unknown_overrides()
+        self.patterns = [str(p) for p in s["topics"]]
+        name = s["name"] or datetime.now().strftime("cvt_%Y%m%d_%H%M%S")
+        self.bag = BagWriter(Path(s["bag_directory"]) / name, flush_interval=s["flush_interval_s"],
+                             compression=s["compression"])
         self.bag.start()
         self.subs: dict[str, Any] = {}
         self.types: dict[str, str] = {}
+        self.losses = SequenceTracker()
+        self.offered: set[str] = set()  # topics a publisher was seen offering
         self.closed = False
-        self.exit_code = 0
-        self.finished = threading.Event()  # run_node ends the process when this is set
+        self.log = RateLimitedLog(self)
         self.get_logger().info(f"recording {', '.join(self.patterns)} to {self.bag.directory}")
         for topic, (type_name, latched) in KNOWN_TOPICS.items():
             if self._wanted(topic):
                 self._subscribe(topic, type_name, reliable=True, latched=latched)
         self.discover()
-        self.create_timer(interval, self.discover)
+        self.create_timer(s["discovery_interval_s"], self.discover)
         self.create_timer(0.1, self.flush)  # quiet topics: chunks still close on time
 
     def _wanted(self, topic: str) -> bool:
         return any(fnmatch.fnmatchcase(topic, p) for p in self.patterns)
 
     def discover(self) -> None:
+        for topic, sub in self.subs.items():
+            if sub is not None and topic not in self.offered and sub.get_publisher_count() > 0:
+                self.offered.add(topic)
         for topic, types in self.get_topic_names_and_types():
             if topic in self.subs or not self._wanted(topic):
                 continue
@@ -143,23 +157,48 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {topic} [{type_name}]")
 
     def on_message(self, topic: str, data: bytes, info: Any) -> None:
-        if self.closed:
+        """One message from the executor, then every one already queued behind it on that topic."""
+        if self.closed or not self._write(topic, data, info):
             return
-        if topic not in self.bag.stats.topics:
-            # Registered at its first message: its publishers (and their QoS) are known by then.
-            pubs = self.get_publishers_info_by_topic(topic)
-            try:
-                self.bag.add_topic(topic, self.types[topic], [qos_dict(p.qos_profile) for p in pubs])
-            except LookupError as exc:
-                self.get_logger().warning(f"{topic} not recorded: {exc}")
-                self.destroy_subscription(self.subs[topic])
-                self.subs[topic] = None
-                return
+        sub = self.subs[topic]
+        msg_type = sub.msg_type
+        try:
+            with sub.handle:
+                while (got := sub.handle.take_message(msg_type, True)) is not None:
+                    if not self._write(topic, got[0], got[1]):
+                        return
+        finally:
+            self.flush()
+
+    def _write(self, topic: str, data: bytes, info: Any) -> bool:
+        """Write one message; False once the topic or the bag is closed."""
+        if topic not in self.bag.stats.topics and not self._register(topic):
+            return False
+        gid = info.get("publisher_gid")
+        lost = self.losses.observe(topic, gid["data"] if gid else b"", info.get("publication_sequence_number"))
+        if lost:
+            self.log.warn(f"lost:{topic}", f"{topic}: {lost} message(s) lost before this one "
+                                           f"({self.losses.lost(topic)} so far)")
         try:
             self.bag.write(topic, data, log_time=time.time_ns(), publish_time=int(info["source_timestamp"]),
                            sequence=info.get("publication_sequence_number"))
         except OSError as exc:
             self.fail(exc)
+            return False
+        return not self.closed
+
+    def _register(self, topic: str) -> bool:
+        """The topic's channel, at its first message: its publishers (and their QoS) are known by then."""
+        pubs = self.get_publishers_info_by_topic(topic)
+        try:
+            self.bag.add_topic(topic, self.types[topic], [qos_dict(p.qos_profile) for p in pubs])
+        except LookupError as exc:
+            self.get_logger().warning(f"{topic} not recorded: {exc}")
+            self.destroy_subscription(self.subs[topic])
+            self.subs[topic] = None
+            return False
+        self.offered.add(topic)
+        return True
 
     def flush(self) -> None:
         if self.closed:
@@ -181,13 +220,24 @@ class RecorderNode(Node):
         """Messages written so far: run_node spins until this stops moving before stop()."""
         return self.bag.stats.message_count
 
+    def missing_streams(self) -> list[str]:
+        """Plant streams offered but never received while another of them (or its parameters) arrived."""
+        counts = {t: i.count for t, i in self.bag.stats.topics.items()}
+        plant_ran = any(counts.get(t, 0) for t in PLANT_STREAMS) or counts.get("/cvt/parameters", 0) > 0
+        return [t for t in PLANT_STREAMS if plant_ran and t in self.offered and not counts.get(t, 0)]
+
     def stop(self) -> None:
-        """Finish the bag: summary, metadata; print the counts."""
+        """Finish the bag: summary, metadata with the losses; print the counts."""
         if self.closed:
             return
         self.closed = True
+        missing = self.missing_streams()
+        custom = {"lost_messages": str(self.losses.total),
+                  **{f"lost_messages.{t}": str(v.lost) for t, v in self.losses.topics.items() if v.lost}}
+        if missing:
+            custom["topics_without_messages"] = ",".join(missing)
         try:
-            stats = self.bag.finish()
+            stats = self.bag.finish(custom)
         except OSError as exc:
             # No room for the summary: the chunks already written stay readable
             # (`cvt-sim recover` completes them elsewhere).
@@ -195,7 +245,16 @@ class RecorderNode(Node):
                                     f"readable up to its last complete chunk: cvt-sim recover {self.bag.directory}")
             self.exit_code = 1
             stats = self.bag.stats
-        lines = [f"  {t.name}: {t.count}" for t in stats.topics.values()]
+        if self.losses.total:
+            self.get_logger().error(f"{self.losses.total} messages lost: " + ", ".join(
+                f"{t} {v.lost}" for t, v in self.losses.topics.items() if v.lost))
+        if missing:
+            self.get_logger().error(f"no message recorded on {', '.join(missing)} although its publisher was "
+                                    "matched and the plant's other topics arrived")
+        if (self.losses.total or missing) and not self.exit_code:
+            self.exit_code = EXIT_INCOMPLETE
+        lines = [f"  {t.name}: {t.count}" + (f" ({self.losses.lost(t.name)} lost)" if self.losses.lost(t.name)
+                                              else "") for t in stats.topics.values()]
         print(f"recorder: {stats.message_count} messages in {self.bag.directory}\n" + "\n".join(lines), flush=True)
 
 

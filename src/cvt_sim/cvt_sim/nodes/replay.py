@@ -57,17 +57,16 @@ def parse(argv: list[str]) -> argparse.Namespace:
 
 
 def make_node(opts: argparse.Namespace) -> Any:
-    from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
-    from .common import STREAM_QOS, stamp_from_ns
+    from .base import CvtNode, ros_time
+    from .qos import STREAM_QOS
     from .recorder import get_message
 
-    class ReplayNode(Node):
+    class ReplayNode(CvtNode):
         def __init__(self) -> None:
             super().__init__("replay")
-            self.finished = threading.Event()
             self.running = True
             remap = dict(r.split(":=", 1) for r in opts.remap)
             topics = bag_topics(opts.bag)
@@ -93,7 +92,7 @@ def make_node(opts: argparse.Namespace) -> Any:
             self.bag_time_ns = 0
             if opts.clock is not None:
                 clock_pub = self.create_publisher(Clock, "/clock", STREAM_QOS)
-                self.create_timer(1.0 / opts.clock, lambda: clock_pub.publish(Clock(clock=stamp_from_ns(
+                self.create_timer(1.0 / opts.clock, lambda: clock_pub.publish(Clock(clock=ros_time(
                     self.bag_time_ns))) if self.bag_time_ns else None)
             self.count = 0
             self.thread = threading.Thread(target=self.play, name="replay", daemon=True)
@@ -168,7 +167,7 @@ def main(args: list[str] | None = None) -> None:
             print(f"resimulated {c.periods} periods ({c.clock_mode} recording), {c.samples} samples compared: "
                   f"{'identical' if c.identical else 'max |deviation| ' + dev}")
         raise SystemExit(0 if c.identical or c.clock_mode != "lockstep" else 1)
-    from .common import run_node
+    from .base import run_node
 
     run_node(lambda: make_node(opts), "replay", ros_args)
 

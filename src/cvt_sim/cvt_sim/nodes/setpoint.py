@@ -29,12 +29,12 @@ import yaml
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
-from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from cvt_sim_interfaces.msg import TorquePreview
 
-from .common import COMMAND_QOS, LATEST_QOS, declare_model_parameters, run_node, stamp_from_ns
+from .base import CvtNode, ros_time, run_node, seconds_from_stamp
+from .qos import COMMAND_QOS, LATEST_QOS, STREAM_QOS
 
 if TYPE_CHECKING:
     from ..model import Parameters
@@ -101,10 +101,10 @@ def make_profile(kind: str, *, value: float = 0.0, times: list[float] | None = N
     raise ValueError(f"profile = {kind!r} is not allowed: one of {', '.join(PROFILES)}")
 
 
-class SetpointNode(Node):
+class SetpointNode(CvtNode):
     def __init__(self) -> None:
         super().__init__("setpoint")
-        params = declare_model_parameters(self)  # the car, for drive_cycle
+        params = self.declare_model()  # the car, for drive_cycle
         d = self.declare_parameter
         d("profile", "constant", ParameterDescriptor(description=f"one of {', '.join(PROFILES)}"))
         d("value", 600.0, ParameterDescriptor(description="constant value / ramp start / before the first step [N*m]"))
@@ -147,15 +147,15 @@ class SetpointNode(Node):
         if bool(g("start_with_plant")):
             from cvt_sim_interfaces.msg import PlantState
 
-            from .common import STREAM_QOS, seconds_from_stamp
-
             def first_state(msg: PlantState) -> None:
                 if self.t0 is None:
                     # Profile time 0 is the plant's first sample; publish at once so the
                     # controller answers that very period with the profile's value.
                     self.t0 = seconds_from_stamp(msg.header.stamp)
                     self.tick()
-            self.create_subscription(PlantState, "/cvt/state", first_state, STREAM_QOS)
+                    # One sample was all it needed: the rest (a thousand a simulated second) is not read.
+                    self.destroy_subscription(self.first_state_sub)
+            self.first_state_sub = self.create_subscription(PlantState, "/cvt/state", first_state, STREAM_QOS)
         else:
             self.t0 = self.get_clock().now().nanoseconds / 1e9
             self.tick()
@@ -187,7 +187,7 @@ class SetpointNode(Node):
             first = max(math.floor((t - PREVIEW_HISTORY) / dt), 0)
             n = round((self.preview_horizon + PREVIEW_HISTORY) / dt) + 1
             msg = TorquePreview()
-            msg.header.stamp = stamp_from_ns(now_ns - round((t - first * dt) * 1e9))
+            msg.header.stamp = ros_time(now_ns - round((t - first * dt) * 1e9))
             msg.interval = dt
             # Consecutive previews share all but their newest points: each grid point
             # is evaluated once (a drive cycle's profile is not free at 100 Hz).

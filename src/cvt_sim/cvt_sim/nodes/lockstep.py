@@ -1,0 +1,161 @@
+"""The plant's lockstep clock: period k runs once its command has arrived, then goes out whole.
+
+Simulated time waits for the controller: period k runs with the k-th
+command (the answer to the first sample of period k - 1; a command delay
+shifts that by whole periods), computed in one call and published sample
+by sample with ``/clock``, then its report. Streams are keep-all: a
+reliable reader that falls behind (a recorder) holds the plant back, so
+nothing is lost, and two runs give identical samples whatever the
+machine's speed.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import TYPE_CHECKING, Any
+
+from ..model.engine import run_period
+from ..wire.convert import EncodedPeriod
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from ..model import Plant, PwmCommand
+    from .plant import PlantNode
+
+
+class LockstepClock:
+    def __init__(self, node: PlantNode) -> None:
+        self.node = node
+        self.cond = node.cond
+        self.queue: list[PwmCommand | None] = []  # commands in order; None: one lost (the last one repeats)
+        self.gen = 0  # bumped by a reset: a period being published is abandoned
+        self.published_samples = 0
+        self.published_cycles = 0
+        self.backpressure_waits = 0  # publishes retried while a reader caught up
+        self.thread = threading.Thread(target=self._guarded, name="cvt-lockstep", daemon=True)
+
+    # -- the node's side (node.cond held) -------------------------------------------
+    def start(self) -> None:
+        self.thread.start()
+
+    def join(self, timeout: float) -> None:
+        self.thread.join(timeout)
+
+    def position(self) -> tuple[float, float, float]:
+        p = self.node.plant
+        return p.time, p.period_start, p.command.period
+
+    def command(self, cmd: PwmCommand) -> None:
+        self.queue.append(cmd)
+
+    def dropped(self) -> None:
+        self.queue.append(None)  # the period still runs, with the last command
+        self.cond.notify_all()
+
+    def change(self, apply: Callable[[Plant], None]) -> None:
+        apply(self.node.plant)  # between periods: the loop holds the lock while it computes one
+
+    def reset(self) -> None:
+        self.queue.clear()
+        self.gen += 1
+
+    def summary(self) -> None:
+        self.node.get_logger().info(f"published {self.published_samples} samples and {self.published_cycles} period "
+                                    f"reports ({self.backpressure_waits} waits for a reader to catch up)")
+
+    # -- the loop ------------------------------------------------------------------------
+    def _wait_for_readers(self) -> None:
+        """Nothing may be missed: start once a controller is matched both ways (and the readers asked for)."""
+        node = self.node
+        need = int(node.settings["lockstep_min_subscribers"])
+        need_clock = int(node.settings["lockstep_min_clock_subscribers"])
+        clock = node.streams.clock
+        assert clock is not None
+        waited = 0.0
+        while node.running and not (node.count_publishers("/cvt/pwm_cmd") > 0
+                                    and node.streams.state.get_subscription_count() >= need
+                                    and clock.get_subscription_count() >= need_clock):
+            time.sleep(0.05)
+            waited += 0.05
+            if abs(waited - 5.0) < 0.025 or waited % 30.0 < 0.05 < waited:
+                node.get_logger().info(f"lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd "
+                                       f"({need} readers of /cvt/state, {need_clock} of /clock)")
+
+    def _loop(self) -> None:
+        node = self.node
+        self._wait_for_readers()
+        rtf = float(node.settings["real_time_factor"])
+        wall0 = time.monotonic()
+        delay_periods = node.faults.delay_periods(node.plant.command.period)
+        while node.running:
+            with self.cond:
+                plant = node.plant
+                if plant.period_index > delay_periods:
+                    while node.running and not self.queue:
+                        self.cond.wait(0.1)
+                    if not node.running:
+                        return
+                    cmd = self.queue.pop(0)
+                else:
+                    cmd = None
+                gen = self.gen
+                run = run_period(plant, node.sample_ns, cmd)
+                msgs = node.wire.encode_period(run, node.epoch_ns, node.faults, plant.params, with_clock=True)
+            self._publish(msgs, gen, wall0, rtf)
+
+    def _publish(self, m: EncodedPeriod, gen: int, wall0: float, rtf: float) -> None:
+        node = self.node
+        s = node.streams
+        assert s.clock is not None
+        for i in range(len(m.times_ns)):
+            with self.cond:
+                if gen != self.gen or not node.running:
+                    return  # reset while it went out: the rest is of the run before
+                live = node.counters.live()
+            self._send(s.joint, m.joint_states[i])
+            self._send(s.torque, m.spring_torque[i])
+            self._send(s.state, node.wire.finish_state(m.state[i], *live))
+            self._send(s.clock, m.clock[i])
+            self.published_samples += 1
+            if rtf > 0:
+                lag = wall0 + m.times_ns[i] / 1e9 / rtf - time.monotonic()
+                if lag > 0:
+                    time.sleep(lag)
+        if gen == self.gen:
+            self._send(s.cycle, m.cycle)
+            self.published_cycles += 1
+
+    def _send(self, pub: Any, data: bytes) -> None:
+        """Publish; a keep-all queue that is full (a reader behind) is waited for.
+
+        The writer refuses a sample while its history holds as many unacknowledged
+        ones as it may: that is the back-pressure that keeps a lockstep recording
+        complete, so the sample is offered again until a reader has caught up.
+        """
+        while True:
+            try:
+                pub.publish(data)
+                return
+            except RuntimeError:  # rclpy's RCLError: 'cannot publish data'
+                if not self.node.running:
+                    raise
+                self.backpressure_waits += 1
+                time.sleep(0.002)
+
+    def _guarded(self) -> None:
+        """The simulation thread: ends quietly when ROS shuts down under it (SIGINT/SIGTERM)."""
+        import rclpy
+
+        try:
+            self._loop()
+        except Exception as exc:
+            if self.node.running and rclpy.ok():
+                self.node.get_logger().fatal(f"simulation stopped: {exc!r}")
+                self.node.fail(1)
+                raise
+        finally:
+            self.node.running = False
+            with self.cond:
+                self.cond.notify_all()

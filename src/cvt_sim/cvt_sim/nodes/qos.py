@@ -1,0 +1,33 @@
+"""The QoS of every stream, chosen per role (see the README's QoS section)."""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# Samples and reports: reliable so recorders and tests see every one; a deep
+# queue absorbs bursts (a late real-time wake-up publishes its backlog at once).
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+# Lockstep runs as fast as its readers allow: keep-all lets a reliable reader that
+# falls behind (a recorder) hold the writer back instead of losing samples.
+LOCKSTEP_STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.VOLATILE)
+# Commands and setpoints: reliable; the plant and controller use the latest, a
+# recorder that falls behind a little still gets every one.
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# The real-time control path's readers (the controller's state and preview, the
+# plant's commands): best effort. A reliable reader delivers in order, so one
+# lost packet holds back every later sample until the writer resends it, which
+# DDS does at its heartbeat (Fast DDS: 3 s): on a lossy link the loop would stop
+# for seconds. A late sample is worth nothing here (the plant refuses a stale
+# command); the next comes one sample or period later. The writers stay reliable,
+# so a recorder (reliable reader) still gets every message. Lockstep, where
+# nothing may be lost and time waits, keeps reliable readers. Depth as the
+# command stream's: a burst that arrives while the executor is busy is not cut.
+REALTIME_CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                                  reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+# Where only the newest value matters to the reader (the controller's setpoint).
+LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
+# State that a late joiner needs (the run's parameters): the last one, kept for it.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)

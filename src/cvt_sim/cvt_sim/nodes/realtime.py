@@ -1,0 +1,370 @@
+"""The plant's real-time clock: periods planned ahead, every message published at its instant.
+
+Two threads share the plan list under the node's condition:
+
+- the *planner* (ordinary priority) keeps the period being published and
+  the next one computed and serialized: :func:`run_period` from the end of
+  the last plan, with the command that arrived for it (or the watchdog's
+  release, or a repeat). A command, a parameter change or a reset drops
+  the plans it changes and the planner computes them again;
+- the *publisher* (SCHED_FIFO where permitted) only waits, stamps and
+  publishes: it sleeps to the wall-clock instant of the next message's
+  stamp, takes it and publishes the pre-serialized bytes. A period's
+  report goes out at its end, and taking it latches the next period: a
+  command that arrives before the boundary instant runs from it.
+
+Simulated time is the truth: sample k is published at the wall-clock
+instant of its stamp, or, when the wake-up is late, at once with the same
+stamp (counted in ``overruns`` when a whole interval late). The overload
+monitor (:mod:`cvt_sim.timing`) turns a backlog that does not clear into
+one loud error and the ``overload_policy``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from ..model import Actuator, Plant, PwmCommand
+from ..model.engine import run_period
+from ..timing import Lateness, OverloadMonitor, OverloadPolicy, Verdict, degraded_stride
+from ..wire.convert import EncodedPeriod
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from .plant import PlantNode
+
+# Simulated time 0 lies this far ahead of the instant the clock starts (or is reset)
+# [s]: the first period is planned before its first sample is due.
+LEAD = 0.05
+
+
+@dataclass
+class Plan:
+    """One period, computed and serialized ahead of its instants."""
+
+    index: int
+    start: Plant             # the plant where the plan starts (for a change in mid-period)
+    end: Plant               # the plant after it: the next period's start
+    msgs: EncodedPeriod
+    watchdog_trip: bool      # this period runs released by the watchdog
+    times: list[int]         # msgs.times_ns as Python ints (bisect)
+    begun: bool = False      # its first message has gone out
+
+
+class RealtimeClock:
+    def __init__(self, node: PlantNode) -> None:
+        self.node = node
+        self.cond = node.cond
+        self.policy = OverloadPolicy(node.settings["overload_policy"])
+        self.priority = int(node.settings["thread_priority"])
+        self.spin_s = float(node.settings["spin_before_deadline_s"])
+        self.plans: list[Plan] = []
+        self.base: Plant = node.plant    # where the next plan starts when there is none
+        self.gen = 0                     # bumped whenever plans are dropped
+        self.next_command: PwmCommand | None = None
+        self.last_command_period = 0
+        self.delayed: list[tuple[float, PwmCommand]] = []  # (monotonic due time, command)
+        self.stride = 1                  # publish every stride-th sample of the grid (degrade)
+        self.last_ns = -1                # simulated time of the last sample published [ns]
+        self.wall0 = 0.0                 # monotonic instant of simulated time 0
+        self.started = False
+        self.reset_wall = False
+        self.lateness = Lateness()
+        self.monitor = OverloadMonitor(node.sample_ns / 1e9)
+        self.published_samples = 0
+        self.published_cycles = 0
+        self.plan_waits = 0              # deadlines reached before their plan was ready
+        self.publisher = threading.Thread(target=self._guarded, args=(self._publish_loop,), name="cvt-publish",
+                                          daemon=True)
+        self.planner = threading.Thread(target=self._guarded, args=(self._plan_loop,), name="cvt-plan",
+                                        daemon=True)
+
+    # -- the node's side (node.cond held) -------------------------------------------
+    def start(self) -> None:
+        self.publisher.start()
+        self.planner.start()
+
+    def join(self, timeout: float) -> None:
+        for t in (self.publisher, self.planner):
+            t.join(timeout)
+
+    def position(self) -> tuple[float, float, float]:
+        """(now, start of the period being published, its length) [s], simulated."""
+        now = max(self.last_ns, 0) / 1e9
+        if self.plans:
+            p = self.plans[0]
+            return now, p.start.period_start, p.start.command.period
+        return now, self.base.period_start, self.base.command.period
+
+    def command(self, cmd: PwmCommand) -> None:
+        delay = self.node.faults.settings.command_delay
+        if delay > 0:
+            self.delayed.append((time.monotonic() + delay, cmd))
+        else:
+            self._take_command(cmd)
+
+    def dropped(self) -> None:
+        """A command lost to fault injection: real time runs on with the last one."""
+
+    def change(self, apply: Callable[[Plant], None]) -> None:
+        """Apply a change to the plant from the last published sample on; plans from there again."""
+        if self.plans:
+            p0 = self.plans[0]
+            base = p0.start.clone()
+            base.advance_to(max(self.last_ns / 1e9, base.time))
+        else:
+            base = self.base
+        apply(base)
+        self.base = base
+        self._drop_plans(0)
+
+    def reset(self) -> None:
+        """Back to the node's (fresh) plant; simulated time 0 starts again LEAD from the publisher's next wake."""
+        self.base = self.node.plant
+        self.started = False
+        self.next_command = None
+        self.last_command_period = 0
+        self.delayed.clear()
+        self.last_ns = -1
+        self.reset_wall = True
+        self._drop_plans(0)
+
+    def summary(self) -> None:
+        log = self.node.get_logger()
+        log.info(f"published {self.published_samples} samples and {self.published_cycles} period reports "
+                 f"({self.plan_waits} deadlines reached before their period was planned)")
+        log.info(f"timing: {self.lateness.summary()}; {self.node.counters.overruns} overruns")
+
+    def _take_command(self, cmd: PwmCommand) -> None:
+        self.next_command = cmd
+        self.last_command_period = self.plans[0].index if self.plans else self.base.period_index
+        c = self.node.counters
+        if c.watchdog_active:
+            c.watchdog_active = False
+            self.node.get_logger().info("watchdog: commands are back, switching resumes")
+        self._drop_plans(1)
+
+    def _drop_plans(self, keep: int) -> None:
+        del self.plans[keep:]
+        self.gen += 1
+        self.cond.notify_all()
+
+    # -- the planner ------------------------------------------------------------------
+    def _plan_loop(self) -> None:
+        node = self.node
+        while node.running:
+            with self.cond:
+                while node.running and (not self.started or len(self.plans) >= 2):
+                    self.cond.wait(0.5)
+                if not node.running:
+                    return
+                gen, trip = self.gen, False
+                cmd: PwmCommand | None = None
+                if self.plans:
+                    last = self.plans[-1]
+                    base = last.end.clone()
+                    cmd = self.next_command
+                    if cmd is None and not node.counters.watchdog_active \
+                            and last.index - self.last_command_period >= node.timeout_periods:
+                        cmd, trip = PwmCommand(Actuator.NONE, 0.0, base.command.period), True
+                else:
+                    base = self.base.clone()
+                sample_ns = node.sample_ns * self.stride
+                epoch = node.epoch_ns
+            start = base.clone()
+            run = run_period(base, sample_ns, cmd if base.offset == 0.0 else None)
+            msgs = node.wire.encode_period(run, epoch, node.faults, base.params)
+            plan = Plan(run.period_index, start, base, msgs, trip, msgs.times_ns.tolist())
+            with self.cond:
+                if gen == self.gen:
+                    self.plans.append(plan)
+                    self.cond.notify_all()
+
+    # -- the publisher ------------------------------------------------------------------
+    def _publish_loop(self) -> None:
+        node = self.node
+        need = int(node.settings["realtime_min_subscribers"])
+        if need > 0:
+            while node.running and node.streams.state.get_subscription_count() < need:
+                time.sleep(0.02)
+            time.sleep(0.2)  # the same readers' other topics match within moments of the first
+        with self.cond:
+            self._start_wall()
+        self._raise_priority()
+        while node.running:
+            with self.cond:
+                due = self._peek()
+            if due is None:
+                continue
+            self._sleep_until(self.wall0 + due / 1e9)
+            with self.cond:
+                if self.reset_wall:
+                    self._start_wall()
+                    continue
+                out = self._take()
+                live = node.counters.live()
+            if out is not None:
+                self._publish(out, live)
+
+    def _start_wall(self) -> None:
+        """Simulated time 0 is LEAD from now, on both the ROS clock (stamps) and the monotonic one.
+
+        The parameters (with the epoch) go out again, and planning may begin.
+        """
+        self.wall0 = time.monotonic() + LEAD
+        self.node.epoch_ns = self.node.get_clock().now().nanoseconds + round(LEAD * 1e9)
+        self.reset_wall = False
+        self.started = True
+        self.monitor.restart(time.monotonic(), time.process_time())
+        self.node.publish_parameters()
+        self.cond.notify_all()
+
+    def _peek(self) -> int | None:
+        """The simulated time [ns] of the next message; waits (a while) for a plan when there is none."""
+        if not self.plans:
+            self.cond.wait(0.1)
+            return None
+        p = self.plans[0]
+        i = self._next_sample(p)
+        return p.times[i] if i is not None else p.msgs.end_ns
+
+    def _next_sample(self, p: Plan) -> int | None:
+        i = bisect.bisect_right(p.times, self.last_ns)
+        step = self.node.sample_ns * self.stride
+        while i < len(p.times) and p.times[i] % step:
+            i += 1
+        return i if i < len(p.times) else None
+
+    def _take(self) -> tuple[str, Plan, int] | None:
+        """The message due now: ("sample", plan, i) or ("cycle", plan, 0); None if its plan is being redone."""
+        while self.delayed and self.delayed[0][0] <= time.monotonic():
+            self._take_command(self.delayed.pop(0)[1])
+        if not self.plans:
+            self.plan_waits += 1
+            return None
+        p = self.plans[0]
+        if not p.begun:
+            p.begun = True
+            if p.watchdog_trip and not self.node.counters.watchdog_active:
+                self._trip_watchdog()
+        i = self._next_sample(p)
+        if i is not None:
+            self.last_ns = p.times[i]
+            return "sample", p, i
+        # The period's end: its report goes out, and the next period is latched.
+        self.plans.pop(0)
+        self.next_command = None
+        self.cond.notify_all()
+        return "cycle", p, 0
+
+    def _trip_watchdog(self) -> None:
+        c = self.node.counters
+        c.watchdog_active = True
+        c.watchdog_trips += 1
+        self.node.get_logger().warning(f"watchdog: no command for {self.node.timeout_periods} periods; clutch and "
+                                       "brake released")
+
+    def _publish(self, out: tuple[str, Plan, int], live: tuple[Any, ...]) -> None:
+        kind, p, i = out
+        s = self.node.streams
+        if kind == "cycle":
+            s.cycle.publish(p.msgs.cycle)
+            self.published_cycles += 1
+            return
+        deadline = self.wall0 + p.times[i] / 1e9
+        woke = time.monotonic() - deadline
+        m = p.msgs
+        s.joint.publish(m.joint_states[i])
+        s.torque.publish(m.spring_torque[i])
+        s.state.publish(self.node.wire.finish_state(m.state[i], *live))
+        self.published_samples += 1
+        now = time.monotonic()
+        lag = now - deadline
+        self.lateness.add(woke, lag)
+        interval = self.node.sample_ns * self.stride / 1e9
+        if woke > interval:
+            with self.cond:
+                self.node.counters.overruns += 1  # a whole sample late: published now, with its true stamp
+        verdict = self.monitor.sample(lag, now, time.process_time)
+        if verdict is not None:
+            self._judge(verdict)
+
+    def _judge(self, v: Verdict) -> None:
+        node = self.node
+        c = node.counters
+        log = node.get_logger()
+        rate = 1e9 / (node.sample_ns * self.stride)
+        if not v.overloaded:
+            if c.overloaded and v.lag < self.monitor.interval:
+                c.overloaded = False
+                log.info(f"overload over: holding {rate:g} Hz again")
+            return
+        if not c.overloaded:
+            c.overloaded = True
+            log.error(f"overload: this machine cannot hold {rate:g} Hz samples: {v.late_share:.0%} of the last "
+                      f"{v.samples} published a whole interval late, {v.lag * 1e3:.0f} ms behind the wall clock; "
+                      f"{v.cost_per_sample * 1e6:.0f} us of CPU per sample; it held {v.held_rate:.0f} samples/s "
+                      f"(overload_policy {self.policy.value})")
+        if self.policy is OverloadPolicy.STOP:
+            log.error("overload_policy stop: exiting")
+            node.running = False
+            node.fail(3)
+        elif self.policy is OverloadPolicy.DEGRADE and v.lag >= self.monitor.interval:
+            base_rate = 1e9 / node.sample_ns
+            with self.cond:
+                self.stride = degraded_stride(base_rate, v.held_rate, self.stride)
+                c.publish_rate = base_rate / self.stride
+            self.monitor.restart(time.monotonic(), time.process_time(), node.sample_ns * self.stride / 1e9)
+            log.error(f"overload_policy degrade: publishing every {self.stride}th sample of the grid, "
+                      f"{c.publish_rate:g} Hz")
+
+    def _sleep_until(self, deadline: float) -> None:
+        delay = deadline - time.monotonic()
+        while delay > 0.05:  # long waits (a period without samples) in steps: a reset or a stop cuts them
+            time.sleep(0.05)
+            if self.reset_wall or not self.node.running:
+                return
+            delay = deadline - time.monotonic()
+        if delay > self.spin_s:
+            time.sleep(delay - self.spin_s)
+        if self.spin_s > 0 and delay > 0:
+            while time.monotonic() < deadline:
+                pass  # the last stretch spinning: a sleep wakes 20-100 us late, a spin by a clock read
+
+    def _raise_priority(self) -> None:
+        """SCHED_FIFO for the publishing thread; a warning, not an error, where it is not permitted."""
+        if self.priority == 0 or not hasattr(os, "sched_setscheduler"):
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+        except OSError as exc:
+            self.node.get_logger().warning(
+                f"thread_priority {self.priority}: SCHED_FIFO refused ({exc.strerror}); running with ordinary "
+                "scheduling (grant CAP_SYS_NICE or an rtprio limit for tighter timing)")
+            return
+        # The GIL is shared with the planner and the executor: hand it over sooner than the 5 ms default.
+        sys.setswitchinterval(5e-5)
+        self.node.get_logger().info(f"publishing thread: SCHED_FIFO priority {self.priority}")
+
+    def _guarded(self, loop: Callable[[], None]) -> None:
+        """A clock thread: ends quietly when ROS shuts down under it (SIGINT/SIGTERM)."""
+        import rclpy
+
+        try:
+            loop()
+        except Exception as exc:
+            if self.node.running and rclpy.ok():
+                self.node.get_logger().fatal(f"simulation stopped: {exc!r}")
+                self.node.fail(1)
+                raise
+        finally:
+            self.node.running = False
+            with self.cond:
+                self.cond.notify_all()
