@@ -112,8 +112,8 @@ def _section(path: Path) -> dict[str, float]:
 def run_one(sc: BenchScenario, strategy: str, share: Path, env: dict[str, str], logs: Path) -> dict[str, Any]:
     from rclpy.node import Node
 
-    from cvt_sim.demo import node_command, start, stop
-    from cvt_sim.nodes.common import LATEST_QOS, LOCKSTEP_STREAM_QOS
+    from cvt_sim.nodes.qos import LATEST_QOS, LOCKSTEP_STREAM_QOS
+    from cvt_sim.procs import node_command, start, stop
     from cvt_sim_interfaces.msg import CycleReport, PlantState, TorquePreview
 
     files: list[str] = []

@@ -1,11 +1,19 @@
-"""Timing of the real-time plant against a plain rclpy timer, measured in the same run.
+"""Timing and cost of the real-time plant against two baselines measured in the same run.
 
 Real time: the plant at 1 kHz (realtime clock) with the controller and a
-600 N*m setpoint, for --duration seconds, while a baseline process publishes
-the same message type (sensor_msgs/JointState) from a plain rclpy
-``create_timer(0.001)``. A monitor here reads both streams with their DDS
-source timestamps (the publisher's wall clock at publish, so subscriber
-latency is left out for both) and reports per stream:
+600 N*m setpoint, for --duration seconds, beside two baseline processes:
+
+- a plain rclpy ``create_timer(0.001)`` publishing sensor_msgs/JointState
+  (what a ROS user would write);
+- the *publish floor*: a bare deadline loop (SCHED_FIFO as the plant's
+  publisher, sleeping to absolute 1 ms deadlines) publishing the plant's
+  three sample messages, pre-built, on topics of their own. It is what
+  publishing costs at all; the plant's CPU per sample is judged against it
+  (target: at most 2x).
+
+A monitor here reads the streams with their DDS source timestamps (the
+publisher's wall clock at publish, so subscriber latency is left out) and
+reports per stream:
 
 - rate: samples per second over the run, from the first to the last sample;
 - period error |t_k - t_(k-1) - 1 ms|: p50, p99, max;
@@ -16,11 +24,13 @@ latency is left out for both) and reports per stream:
   against the first), and the plant's own overrun counter.
 
 Targets: drift under 2 ms, rate within 0.01 % of 1000 Hz, p99 period error at
-most a quarter of the baseline's.
+most a quarter of the rclpy timer's, CPU per sample at most twice the floor's.
 
 Lockstep: plant (lockstep, as fast as it can) and controller on use_sim_time,
-for --lockstep-seconds of wall time at two sample rates: simulated seconds per
-wall second (target >= 20 at the controller's need, one sample per 5 ms).
+for --lockstep-seconds of wall time at 1 kHz and 200 Hz samples: simulated
+seconds per wall second (target >= 20 at 1 kHz on the README's machine).
+
+Prints a machine calibration figure first and its figures as one JSON line last.
 
     python tests/bench/bench_realtime.py [--duration 60] [--lockstep-seconds 10]
 """
@@ -42,6 +52,49 @@ import numpy as np
 SAMPLE = 1e-3
 
 
+def floor_main() -> None:
+    """The publish floor: three pre-built sample messages at 1 kHz absolute deadlines, nothing else."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from cvt_sim.model import Actuator, Plant, PwmCommand
+    from cvt_sim.model.engine import run_period
+    from cvt_sim.model.faults import Faults, FaultSettings
+    from cvt_sim.nodes.qos import STREAM_QOS
+    from cvt_sim.wire.convert import Wire
+    from cvt_sim_interfaces.msg import PlantState
+
+    rclpy.init()
+    node = rclpy.create_node("bench_publish_floor")
+    pubs = [node.create_publisher(t, f"/bench/floor/{n}", STREAM_QOS)
+            for t, n in ((JointState, "joint_states"), (Float64, "spring_torque"), (PlantState, "state"))]
+    plant = Plant()
+    wire = Wire()
+    m = wire.encode_period(run_period(plant, 1_000_000, PwmCommand(Actuator.CLUTCH, 4e-4, 0.05, 600.0)), 0,
+                           Faults(FaultSettings()), plant.params)
+    msgs = [m.joint_states[1], m.spring_torque[1], wire.finish_state(m.state[1], *([0] * len(wire.live_fields)))]
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+    except OSError:
+        pass
+    t0 = time.monotonic()
+    k = 0
+    try:
+        while True:
+            delay = t0 + k * SAMPLE - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            for p, data in zip(pubs, msgs, strict=True):
+                p.publish(data)
+            k += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
 def baseline_main() -> None:
     """The baseline: a plain rclpy timer publishing JointState at 1 kHz."""
     import rclpy
@@ -49,7 +102,7 @@ def baseline_main() -> None:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from cvt_sim.nodes.common import STREAM_QOS
+    from cvt_sim.nodes.qos import STREAM_QOS
 
     rclpy.init()
     node = Node("bench_timer_baseline")
@@ -87,7 +140,7 @@ def holding_monitor(node: Any, setpoint: float = 600.0) -> list[float]:
     """Publish ``setpoint`` [N*m] every 50 ms from ``node``; returns [simulated end of the last period, s]."""
     from std_msgs.msg import Float64
 
-    from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS
+    from cvt_sim.nodes.qos import COMMAND_QOS, STREAM_QOS
     from cvt_sim_interfaces.msg import CycleReport
 
     pub = node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
@@ -128,7 +181,7 @@ def latest_state(node: Any) -> Any:
     """One /cvt/state sample, from a subscription held only that long (the monitor stays light)."""
     import rclpy
 
-    from cvt_sim.nodes.common import STREAM_QOS
+    from cvt_sim.nodes.qos import STREAM_QOS
     from cvt_sim_interfaces.msg import PlantState
 
     got: list[Any] = []
@@ -145,25 +198,28 @@ def realtime_run(duration: float, env: dict[str, str], logs: Path) -> dict[str, 
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from cvt_sim.demo import node_command, start, stop
-    from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS
+    from cvt_sim.nodes.qos import COMMAND_QOS, STREAM_QOS
+    from cvt_sim.procs import node_command, start, stop
+    from cvt_sim_interfaces.msg import PlantState
+
     node = Node("bench_realtime_monitor")
-    plant_src: list[int] = []
+    src: dict[str, list[int]] = {"plant": [], "baseline": [], "floor": []}
     plant_stamp: list[int] = []
-    base_src: list[int] = []
     recording = [False]
 
     def on_plant(m: Any, info: Any) -> None:
         if recording[0]:
-            plant_src.append(info["source_timestamp"])
+            src["plant"].append(info["source_timestamp"])
             plant_stamp.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
 
-    def on_base(m: Any, info: Any) -> None:
-        if recording[0]:
-            base_src.append(info["source_timestamp"])
+    def keep(name: str) -> Any:
+        return lambda m, info: src[name].append(info["source_timestamp"]) if recording[0] else None
 
     node.create_subscription(JointState, "/cvt/joint_states", on_plant, STREAM_QOS)
-    node.create_subscription(JointState, "/bench/timer", on_base, STREAM_QOS)
+    node.create_subscription(JointState, "/bench/timer", keep("baseline"), STREAM_QOS)
+    node.create_subscription(JointState, "/bench/floor/joint_states", keep("floor"), STREAM_QOS)
+    # The floor's state has a reader, as the plant's has the controller.
+    node.create_subscription(PlantState, "/bench/floor/state", lambda m: None, STREAM_QOS)
     setpoint = node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
     node.create_timer(0.1, lambda: setpoint.publish(Float64(data=600.0)))
 
@@ -172,6 +228,7 @@ def realtime_run(duration: float, env: dict[str, str], logs: Path) -> dict[str, 
         "plant": start([*node_command("plant"), "--ros-args", "-p", "publish_rate_hz:=1000.0"],
                        logs / "plant.log", env),
         "baseline": start([sys.executable, __file__, "--baseline"], logs / "baseline.log", env),
+        "floor": start([sys.executable, __file__, "--floor"], logs / "floor.log", env),
     }
     try:
         spin_for(node, 5.0)  # discovery and warm-up, not measured
@@ -187,31 +244,36 @@ def realtime_run(duration: float, env: dict[str, str], logs: Path) -> dict[str, 
     finally:
         codes = stop(list(procs.values()))
         node.destroy_node()
-    if not plant_src or not base_src or state0 is None or state1 is None:
-        raise SystemExit(f"no data: plant {len(plant_src)}, baseline {len(base_src)} samples; logs in {logs}")
-    src = np.array(plant_src, dtype=np.int64)
+    if not all(src.values()) or state0 is None or state1 is None:
+        raise SystemExit(f"no data: {({k: len(v) for k, v in src.items()})} samples; logs in {logs}")
+    plant_src = np.array(src["plant"], dtype=np.int64)
     stamp = np.array(plant_stamp, dtype=np.int64)
-    lag = (src - stamp) / 1e9
+    lag = (plant_src - stamp) / 1e9
     n = min(1000, lag.size // 4)
-    plant = stream_figures(src)
+    plant = stream_figures(plant_src)
     plant["cpu_share"] = cpu["plant"]
+    plant["cpu_per_sample_s"] = cpu["plant"] / plant["rate_hz"]
     plant["controller_cpu_share"] = cpu["controller"]
     plant["drift_s"] = float(np.median(lag[-n:]) - np.median(lag[:n]))
     plant["stamp_interval_exact"] = bool(np.all(np.diff(stamp) == round(SAMPLE * 1e9)))
     plant["plant_overruns"] = int(state1.overruns - state0.overruns)
     plant["late_commands"] = int(state1.late_commands - state0.late_commands)
     plant["watchdog_trips"] = int(state1.watchdog_trips - state0.watchdog_trips)
-    base = stream_figures(np.array(base_src, dtype=np.int64))
-    base["cpu_share"] = cpu["baseline"]
-    return {"plant": plant, "baseline": base, "wall_s": wall, "exit_codes": codes}
+    out = {"plant": plant, "wall_s": wall, "exit_codes": codes}
+    for name in ("baseline", "floor"):
+        f = stream_figures(np.array(src[name], dtype=np.int64))
+        f["cpu_share"] = cpu[name]
+        f["cpu_per_sample_s"] = cpu[name] / f["rate_hz"]
+        out[name] = f
+    return out
 
 
 def lockstep_run(seconds: float, rate_hz: float, env: dict[str, str], logs: Path) -> dict[str, Any]:
     from rclpy.node import Node
     from std_msgs.msg import Float64
 
-    from cvt_sim.demo import node_command, start, stop
-    from cvt_sim.nodes.common import COMMAND_QOS, STREAM_QOS
+    from cvt_sim.nodes.qos import COMMAND_QOS, STREAM_QOS
+    from cvt_sim.procs import node_command, start, stop
     from cvt_sim_interfaces.msg import CycleReport
 
     node = Node(f"bench_lockstep_monitor_{int(rate_hz)}")
@@ -246,43 +308,64 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="measured real-time run [s]")
     ap.add_argument("--lockstep-seconds", type=float, default=10.0, help="measured lockstep run per rate [s]")
     ap.add_argument("--baseline", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--floor", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.baseline:
         baseline_main()
         return 0
+    if args.floor:
+        floor_main()
+        return 0
 
     import rclpy
+    from calibrate import calibration, describe
 
+    cal = calibration()
+    print(describe(cal), flush=True)
     env = private_ros_env()
     logs = Path(tempfile.mkdtemp(prefix="cvt_bench_rt_"))
     rclpy.init()
     try:
+        print(f"real time: {args.duration:g} s at 1 kHz, beside an rclpy timer and the publish floor ...", flush=True)
         rt = realtime_run(args.duration, env, logs)
-        lock = [lockstep_run(args.lockstep_seconds, r, env, logs) for r in (1000.0, 200.0)]
+        lock = []
+        for r in (1000.0, 200.0):
+            print(f"lockstep at {r:g} Hz samples: {args.lockstep_seconds:g} s ...", flush=True)
+            lock.append(lockstep_run(args.lockstep_seconds, r, env, logs))
     finally:
         rclpy.try_shutdown()
-    p, b = rt["plant"], rt["baseline"]
+    p, b, f = rt["plant"], rt["baseline"], rt["floor"]
     ratio = p["period_error_p99_s"] / b["period_error_p99_s"] if b["period_error_p99_s"] > 0 else float("inf")
-    at_200 = next(x for x in lock if x["rate_hz"] == 200.0)
+    cpu_ratio = p["cpu_per_sample_s"] / f["cpu_per_sample_s"] if f["cpu_per_sample_s"] > 0 else float("inf")
+    at_1k = next(x for x in lock if x["rate_hz"] == 1000.0)
     targets = {"drift_s": 2e-3, "rate_rel_error": 1e-4, "p99_ratio_to_baseline": 0.25,
-               "lockstep_sim_s_per_wall_s": 20.0}
-    met = (abs(p["drift_s"]) < targets["drift_s"] and abs(p["rate_hz"] / 1000.0 - 1.0) <= targets["rate_rel_error"]
-           and ratio <= targets["p99_ratio_to_baseline"]
-           and at_200["sim_s_per_wall_s"] >= targets["lockstep_sim_s_per_wall_s"])
-    print(f"real time, {rt['wall_s']:.1f} s at 1 kHz         plant          rclpy timer")
-    print(f"  rate [Hz]                    {p['rate_hz']:12.4f}   {b['rate_hz']:12.4f}")
+               "cpu_per_sample_ratio_to_floor": 2.0, "lockstep_1khz_sim_s_per_wall_s": 20.0}
+    checks = {
+        "drift": abs(p["drift_s"]) < targets["drift_s"],
+        "rate": abs(p["rate_hz"] / 1000.0 - 1.0) <= targets["rate_rel_error"],
+        "p99_ratio": ratio <= targets["p99_ratio_to_baseline"],
+        "cpu_per_sample": cpu_ratio <= targets["cpu_per_sample_ratio_to_floor"],
+        # Set on the README's machine: compare with the calibration figure on another.
+        "lockstep_1khz": at_1k["sim_s_per_wall_s"] >= targets["lockstep_1khz_sim_s_per_wall_s"],
+    }
+    print(f"real time, {rt['wall_s']:.1f} s at 1 kHz         plant    rclpy timer  publish floor")
+    print(f"  rate [Hz]                    {p['rate_hz']:10.4f}   {b['rate_hz']:10.4f}   {f['rate_hz']:10.4f}")
     for q in ("p50", "p99", "max"):
         key = f"period_error_{q}_s"
-        print(f"  period error {q} [us]        {p[key] * 1e6:12.1f}   {b[key] * 1e6:12.1f}")
-    print(f"  overruns (> 2 ms)            {p['overruns']:12d}   {b['overruns']:12d}")
-    print(f"  CPU share of one core        {p['cpu_share']:12.3f}   {b['cpu_share']:12.3f}")
-    print(f"  p99 ratio plant/baseline: {ratio:.3f} (target <= 0.25); drift {p['drift_s'] * 1e3:.3f} ms "
-          f"(target < 2 ms); plant overrun counter {p['plant_overruns']}, late commands {p['late_commands']}")
+        print(f"  period error {q} [us]        {p[key] * 1e6:10.1f}   {b[key] * 1e6:10.1f}   {f[key] * 1e6:10.1f}")
+    print(f"  overruns (> 2 ms)            {p['overruns']:10d}   {b['overruns']:10d}   {f['overruns']:10d}")
+    print(f"  CPU share of one core        {p['cpu_share']:10.3f}   {b['cpu_share']:10.3f}   {f['cpu_share']:10.3f}")
+    print(f"  CPU per sample [us]          {p['cpu_per_sample_s'] * 1e6:10.1f}   {b['cpu_per_sample_s'] * 1e6:10.1f}"
+          f"   {f['cpu_per_sample_s'] * 1e6:10.1f}")
+    print(f"  p99 ratio plant/timer: {ratio:.3f} (target <= 0.25); CPU per sample plant/floor: {cpu_ratio:.2f} "
+          f"(target <= 2); drift {p['drift_s'] * 1e3:.3f} ms (target < 2 ms); plant overrun counter "
+          f"{p['plant_overruns']}, late commands {p['late_commands']}")
     for x in lock:
         print(f"lockstep at {x['rate_hz']:g} Hz samples: {x['sim_s_per_wall_s']:.1f} simulated s per wall s")
-    print(f"targets met: {met}")
-    print(json.dumps({"realtime": rt, "lockstep": lock, "p99_ratio_to_baseline": ratio,
-                      "targets": targets, "targets_met": bool(met)}))
+    print(f"targets met: {all(checks.values())} {checks}")
+    print(json.dumps({"calibration": cal, "realtime": rt, "lockstep": lock, "p99_ratio_to_baseline": ratio,
+                      "cpu_per_sample_ratio_to_floor": cpu_ratio, "targets": targets, "checks": checks,
+                      "targets_met": all(checks.values())}))
     return 0
 
 

@@ -65,7 +65,7 @@ def lockstep_soak(sim_seconds: float, rate: float, warmup: float, env: dict[str,
     from rclpy.node import Node
 
     from cvt_sim.bag import bag_counts
-    from cvt_sim.demo import node_command, start, stop
+    from cvt_sim.procs import node_command, start, stop
 
     node = Node("soak_lockstep_monitor")
     sim_end = holding_monitor(node)
@@ -124,8 +124,8 @@ def realtime_soak(seconds: float, warmup: float, env: dict[str, str], tmp: Path)
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from cvt_sim.demo import node_command, start, stop
-    from cvt_sim.nodes.common import STREAM_QOS
+    from cvt_sim.nodes.qos import STREAM_QOS
+    from cvt_sim.procs import node_command, start, stop
 
     node = Node("soak_realtime_monitor")
     holding_monitor(node)  # the setpoint; the period count is not needed here

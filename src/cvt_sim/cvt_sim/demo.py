@@ -16,7 +16,6 @@ import math
 import os
 import random
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -24,6 +23,8 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
+
+from .procs import STOP_BOUND, node_command, start, stop
 
 PHASES = (("launch", 0.0, 0.40, 600.0), ("hold", 0.40, 0.65, 100.0), ("regenerative braking", 0.65, 1.0, -400.0))
 DEMO_LOAD = 100.0
@@ -34,37 +35,8 @@ class Collected:
     cycles: list[Any] = field(default_factory=list)
     stamps: list[float] = field(default_factory=list)
     arrivals: list[float] = field(default_factory=list)
+    lags: list[float] = field(default_factory=list)  # DDS source time less stamp [s]: its drift is the plant's
     last_state: Any = None
-
-
-def node_command(name: str) -> list[str]:
-    """The installed executable (lib/cvt_sim/NAME), as `ros2 run cvt_sim NAME` would find it."""
-    from ament_index_python.packages import get_package_prefix
-
-    return [str(Path(get_package_prefix("cvt_sim")) / "lib" / "cvt_sim" / name)]
-
-
-def start(cmd: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen[bytes]:
-    f = log.open("wb")
-    return subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-
-
-def stop(procs: list[subprocess.Popen[bytes]], timeout: float = 5.0) -> list[int]:
-    """SIGINT to each node's process group, then wait; SIGKILL what does not end."""
-    for p in procs:
-        if p.poll() is None:
-            try:
-                os.killpg(p.pid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
-    codes = []
-    for p in procs:
-        try:
-            codes.append(p.wait(timeout=timeout))
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            codes.append(p.wait())
-    return codes
 
 
 def summarize(data: Collected, duration: float) -> dict[str, Any]:
@@ -93,10 +65,13 @@ def summarize(data: Collected, duration: float) -> dict[str, Any]:
             "stamp_step_min_s": min(ds), "stamp_step_max_s": max(ds),
             "arrival_jitter_p50_s": da[len(da) // 2], "arrival_jitter_p99_s": da[int(0.99 * (len(da) - 1))],
         }
+        n = max(1, min(1000, len(data.lags) // 4))
+        lags = sorted(data.lags[:n]), sorted(data.lags[-n:])
+        timing["drift_s"] = lags[1][len(lags[1]) // 2] - lags[0][len(lags[0]) // 2]
     st = data.last_state
     if st is not None:
-        timing.update({"overruns": int(st.overruns), "late_commands": int(st.late_commands),
-                       "watchdog_trips": int(st.watchdog_trips), "energy_residual_J": float(st.energy_residual)})
+        timing.update({"overruns": int(st["overruns"]), "late_commands": int(st["late_commands"]),
+                       "watchdog_trips": int(st["watchdog_trips"]), "energy_residual_J": float(st["energy_residual"])})
     return {"duration": duration, "phases": phases, "timing": timing, "cycles": len(data.cycles)}
 
 
@@ -126,45 +101,38 @@ def print_summary(s: dict[str, Any]) -> None:
               f"p50 {t.get('arrival_jitter_p50_s', float('nan')) * 1e3:.3f} ms, p99 "
               f"{t.get('arrival_jitter_p99_s', float('nan')) * 1e3:.3f} ms; overruns {t.get('overruns')}, "
               f"late commands {t.get('late_commands')}, watchdog trips {t.get('watchdog_trips')}; "
+              f"simulated time against the wall clock drifted {t.get('drift_s', float('nan')) * 1e3:.3f} ms; "
               f"energy residual {t.get('energy_residual_J', float('nan')):.2e} J")
+    lost = s.get("analysis", {}).get("losses")
+    if lost is not None and lost.get("counted"):
+        none = ", ".join(lost["topics_without_messages"])
+        print(f"recording: {lost['total']} messages lost" + (f" (and nothing on {none})" if none else ""))
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="demo", description=__doc__.splitlines()[0])
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="demo", description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--duration", type=float, default=12.0, help="simulated seconds (default 12)")
     ap.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     ap.add_argument("--strategy", choices=("threshold", "optimal", "predictive"), default="threshold",
                     help="the controller's strategy parameter (default threshold, the paper's rule)")
     ap.add_argument("--rate", type=float, default=1000.0, help="plant sample rate [Hz]")
     ap.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    ap.add_argument("--quiet", action="store_true", help="no progress line while it runs")
     ap.add_argument("--log-dir", default="out/demo", help="node logs and the analysis of the recording go here")
     ap.add_argument("--bag-dir", default="bags", help="the run is recorded to BAG_DIR/demo_<date>_<time>")
     ap.add_argument("--no-record", action="store_true", help="do not record the run")
     args = ap.parse_args(argv)
     if not (math.isfinite(args.duration) and 0 < args.duration <= 3600):
         ap.error(f"--duration = {args.duration!r} is out of range: allowed (0, 3600] s")
+    return args
 
-    import rclpy
-    from rclpy.node import Node
 
-    from cvt_sim_interfaces.msg import CycleReport, PlantState
-
-    from .nodes.qos import STREAM_QOS
-
-    env = dict(os.environ)
-    env.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 200)))
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
-    logs = Path(args.log_dir)
-    logs.mkdir(parents=True, exist_ok=True)
+def node_commands(args: argparse.Namespace, bag: Path, readers: int) -> dict[str, list[str]]:
     sim = ["-p", "use_sim_time:=true"] if args.clock == "lockstep" else []
     times = [a * args.duration for _, a, _, _ in PHASES]
     values = [v for _, _, _, v in PHASES]
     fmt = lambda xs: "[" + ",".join(f"{x:.6f}" for x in xs) + "]"
-    record = not args.no_record
-    readers = 4 if record else 3
-    bag = Path(args.bag_dir) / datetime.now().strftime("demo_%Y%m%d_%H%M%S")
-    cmds = {
+    return {
         "recorder": [*node_command("recorder"), "--ros-args", "-p", f"bag_directory:={bag.parent}",
                      "-p", f"name:={bag.name}"],
         "plant": [*node_command("plant"), "--ros-args", "-p", f"clock_mode:={args.clock}",
@@ -177,71 +145,139 @@ def main(argv: list[str] | None = None) -> int:
                      "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}", "-p", "value:=600.0",
                      *sim],
     }
+
+
+class Monitor:
+    """A node here: collects the plant's period reports and samples, and shows progress.
+
+    The state is taken raw and drained per wake-up, its few fields read from the
+    bytes (one executor round per sample would fall behind at 1 kHz).
+    """
+
+    def __init__(self, lockstep: bool, quiet: bool) -> None:
+        from rclpy.node import Node
+
+        from cvt_sim_interfaces.msg import CycleReport, PlantState
+
+        from .nodes.qos import LOCKSTEP_STREAM_QOS, STREAM_QOS
+        from .wire.convert import Wire
+
+        self.data = Collected()
+        self.wire = Wire()
+        self.node = Node("cvt_demo_monitor", parameter_overrides=[])
+        # Lockstep: keep-all, so that the plant waits for this summary rather than losing reports.
+        qos = LOCKSTEP_STREAM_QOS if lockstep else STREAM_QOS
+        self.node.create_subscription(CycleReport, "/cvt/cycle", self.data.cycles.append, qos)
+        self.state_type = PlantState
+        self.state_sub = self.node.create_subscription(PlantState, "/cvt/state", self.on_state, STREAM_QOS, raw=True)
+        self.quiet = quiet
+        self.shown = 0.0
+
+    def on_state(self, data: bytes, info: Any) -> None:
+        self._take(data, info)
+        sub = self.state_sub
+        with sub.handle:
+            while (got := sub.handle.take_message(self.state_type, True)) is not None:
+                self._take(*got)
+
+    def _take(self, data: bytes, info: Any) -> None:
+        rec = self.wire.state_record(data)
+        if rec is None:
+            return  # another version of PlantState: not ours to summarize
+        d = self.data
+        stamp = int(rec["header.stamp.sec"]) + 1e-9 * int(rec["header.stamp.nanosec"])
+        d.stamps.append(stamp)
+        d.arrivals.append(time.monotonic())
+        d.lags.append(info["source_timestamp"] / 1e9 - stamp)
+        d.last_state = rec
+
+    def elapsed(self) -> float:
+        d = self.data
+        return d.stamps[-1] - d.stamps[0] if d.stamps else 0.0
+
+    def progress(self) -> None:
+        """One line every second of wall time: simulated time, torque against setpoint, charge, rate, overruns."""
+        now = time.monotonic()
+        st = self.data.last_state
+        if self.quiet or st is None or now - self.shown < 1.0:
+            return
+        self.shown = now
+        ref = self.data.cycles[-1].torque_reference if self.data.cycles else 0.0
+        recent = sum(1 for t in self.data.arrivals[-3000:] if t > now - 1.0)
+        print(f"  t = {self.elapsed():6.2f} s  spring torque {float(st['spring_torque']):8.1f} N*m (setpoint "
+              f"{ref:7.1f})  charge {float(st['flywheel_state_of_charge']):5.1%}  {recent:5d} samples/s  "
+              f"overruns {int(st['overruns'])}", file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, Any]:
+    """Start the nodes, follow the run to --duration of simulated time, stop them; the summary."""
+    import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    record = not args.no_record
+    bag = Path(args.bag_dir) / datetime.now().strftime("demo_%Y%m%d_%H%M%S")
+    cmds = node_commands(args, bag, 4 if record else 3)
     # Ctrl-C (or SIGTERM) sets a flag: the run then stops its nodes, the recorder
     # last, and prints what it has (rclpy's own handler would tear the context down).
     stop_requested = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop_requested.set())
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    data = Collected()
-    node = Node("cvt_demo_monitor", parameter_overrides=[])
-    node.create_subscription(CycleReport, "/cvt/cycle", data.cycles.append, STREAM_QOS)
-
-    def on_state(m: Any) -> None:
-        data.stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
-        data.arrivals.append(time.monotonic())
-        data.last_state = m
-    node.create_subscription(PlantState, "/cvt/state", on_state, STREAM_QOS)
-    procs = []
+    mon = Monitor(args.clock == "lockstep", args.quiet or args.json)
+    procs: dict[str, Any] = {}
     recorder = start(cmds["recorder"], logs / "recorder.log", env) if record else None
-    interrupted = False
     try:
         # Controller and setpoint first, so that the plant's first samples find them.
         for name in ("setpoint", "controller", "plant"):
-            procs.append(start(cmds[name], logs / f"{name}.log", env))
+            procs[name] = start(cmds[name], logs / f"{name}.log", env)
             if name == "controller":
                 time.sleep(0.5)
         t0 = time.monotonic()
-        first_stamp = None
         while not stop_requested.is_set():
-            rclpy.spin_once(node, timeout_sec=0.05)
-            if data.stamps and first_stamp is None:
-                first_stamp = data.stamps[0]
-            if any(p.poll() is not None for p in procs):
+            rclpy.spin_once(mon.node, timeout_sec=0.05)
+            mon.progress()
+            if any(p.poll() is not None for p in procs.values()):
                 print("a node exited early; see " + str(logs), file=sys.stderr)
                 break
-            elapsed_sim = (data.stamps[-1] - first_stamp) if data.stamps and first_stamp is not None else 0.0
-            if elapsed_sim >= args.duration or time.monotonic() - t0 > 20 + 5 * args.duration:
+            if mon.elapsed() >= args.duration or time.monotonic() - t0 > 20 + 5 * args.duration:
                 break
-        interrupted = stop_requested.is_set()
     finally:
-        codes = stop(procs)
+        codes = {n: c for n, c in zip(procs, [stop([p], STOP_BOUND[n])[0] for n, p in procs.items()], strict=True)}
         try:
             for _ in range(20):  # drain what is already on the wire
-                rclpy.spin_once(node, timeout_sec=0.01)
-            node.destroy_node()
+                rclpy.spin_once(mon.node, timeout_sec=0.01)
+            mon.node.destroy_node()
         finally:
             rclpy.try_shutdown()
             # The recorder last, once everything it should keep has reached it.
-            rec_code = stop([recorder], timeout=30.0)[0] if recorder is not None else None
-    summary = summarize(data, args.duration)
-    summary["clock"] = args.clock
-    summary["strategy"] = args.strategy
-    summary["exit_codes"] = dict(zip(("setpoint", "controller", "plant"), codes, strict=False))
-    summary["interrupted"] = interrupted
-    summary["logs"] = str(logs)
+            if recorder is not None:
+                codes["recorder"] = stop([recorder], STOP_BOUND["recorder"])[0]
+    summary = summarize(mon.data, args.duration)
+    summary.update(clock=args.clock, strategy=args.strategy, exit_codes=codes, interrupted=stop_requested.is_set(),
+                   logs=str(logs))
     if recorder is not None:
-        summary["exit_codes"]["recorder"] = rec_code
         summary["bag"] = str(bag)
-        if rec_code == 0:
+        if codes["recorder"] in (0, 3):  # complete, or complete but for losses it counted
             from .bag.analyze import analyze
 
             report = analyze(bag, logs / "analysis")
-            summary["analysis"] = {"plots": report["plots"], "csv": report["csv"],
-                                   "message_counts": report["message_counts"],
-                                   "energy_balance": report["energy_balance"]}
+            summary["analysis"] = {k: report[k] for k in ("plots", "csv", "message_counts", "energy_balance",
+                                                          "losses")}
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 200)))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    logs = Path(args.log_dir)
+    logs.mkdir(parents=True, exist_ok=True)
+    if not args.json:
+        print(f"cvt_sim demo: {args.duration:g} s simulated, {args.clock} clock, {args.strategy} strategy; "
+              f"node logs in {logs}", file=sys.stderr, flush=True)
+    summary = run(args, logs, env)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -249,6 +285,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"node logs: {logs}; exit codes {summary['exit_codes']}")
         if "analysis" in summary:
             a = summary["analysis"]
+            bag = summary["bag"]
             print(f"recorded: {bag} ({sum(a['message_counts'].values())} messages); "
                   f"`cvt-sim analyze {bag}` wrote {logs / 'analysis'}: {', '.join(Path(p).name for p in a['plots'])}, "
                   f"{Path(a['csv']).name}; replay: `ros2 run cvt_sim replay {bag}`")

@@ -66,9 +66,9 @@ class RealtimeClock:
         self.priority = int(node.settings["thread_priority"])
         self.spin_s = float(node.settings["spin_before_deadline_s"])
         self.plans: list[Plan] = []
-        self.base: Plant = node.plant    # where the next plan starts when there is none
+        self.base: Plant = node.plant    # where the next plan starts when there is none (the last one's end)
         self.gen = 0                     # bumped whenever plans are dropped
-        self.next_command: PwmCommand | None = None
+        self.next_command: tuple[int, PwmCommand] | None = None  # (the period it is for, the command)
         self.last_command_period = 0
         self.delayed: list[tuple[float, PwmCommand]] = []  # (monotonic due time, command)
         self.stride = 1                  # publish every stride-th sample of the grid (degrade)
@@ -142,9 +142,15 @@ class RealtimeClock:
                  f"({self.plan_waits} deadlines reached before their period was planned)")
         log.info(f"timing: {self.lateness.summary()}; {self.node.counters.overruns} overruns")
 
+    def _current_index(self) -> int:
+        """The period being published (or about to be: the last plan's end, not planned yet)."""
+        return self.plans[0].index if self.plans else self.base.period_index
+
     def _take_command(self, cmd: PwmCommand) -> None:
-        self.next_command = cmd
-        self.last_command_period = self.plans[0].index if self.plans else self.base.period_index
+        """A command runs from the next boundary: the period after the one being published."""
+        current = self._current_index()
+        self.next_command = (current + 1, cmd)
+        self.last_command_period = current
         c = self.node.counters
         if c.watchdog_active:
             c.watchdog_active = False
@@ -165,27 +171,30 @@ class RealtimeClock:
                     self.cond.wait(0.5)
                 if not node.running:
                     return
-                gen, trip = self.gen, False
-                cmd: PwmCommand | None = None
-                if self.plans:
-                    last = self.plans[-1]
-                    base = last.end.clone()
-                    cmd = self.next_command
-                    if cmd is None and not node.counters.watchdog_active \
-                            and last.index - self.last_command_period >= node.timeout_periods:
-                        cmd, trip = PwmCommand(Actuator.NONE, 0.0, base.command.period), True
-                else:
-                    base = self.base.clone()
+                gen = self.gen
+                base = (self.plans[-1].end if self.plans else self.base).clone()
+                cmd, trip = self._command_for(base) if base.offset == 0.0 else (None, False)
                 sample_ns = node.sample_ns * self.stride
                 epoch = node.epoch_ns
             start = base.clone()
-            run = run_period(base, sample_ns, cmd if base.offset == 0.0 else None)
+            run = run_period(base, sample_ns, cmd)
             msgs = node.wire.encode_period(run, epoch, node.faults, base.params)
             plan = Plan(run.period_index, start, base, msgs, trip, msgs.times_ns.tolist())
             with self.cond:
                 if gen == self.gen:
                     self.plans.append(plan)
                     self.cond.notify_all()
+
+    def _command_for(self, base: Plant) -> tuple[PwmCommand | None, bool]:
+        """What period base.period_index runs: the command that came for it, the watchdog's release
+        (and whether that trips the watchdog), or None: the last one repeats."""
+        q = base.period_index
+        if self.next_command is not None and self.next_command[0] == q:
+            return self.next_command[1], False
+        node = self.node
+        if not node.counters.watchdog_active and (q - 1) - self.last_command_period >= node.timeout_periods:
+            return PwmCommand(Actuator.NONE, 0.0, base.command.period), True
+        return None, False
 
     # -- the publisher ------------------------------------------------------------------
     def _publish_loop(self) -> None:
@@ -260,7 +269,7 @@ class RealtimeClock:
             return "sample", p, i
         # The period's end: its report goes out, and the next period is latched.
         self.plans.pop(0)
-        self.next_command = None
+        self.base = p.end  # where the next plan starts if it is still to be made
         self.cond.notify_all()
         return "cycle", p, 0
 
