@@ -39,7 +39,7 @@ class Collected:
     last_state: Any = None
 
 
-def summarize(data: Collected, duration: float) -> dict[str, Any]:
+def summarize(data: Collected, duration: float, realtime: bool = True) -> dict[str, Any]:
     from .bag.analyze import phase_figures
 
     phases = []
@@ -65,9 +65,10 @@ def summarize(data: Collected, duration: float) -> dict[str, Any]:
             "stamp_step_min_s": min(ds), "stamp_step_max_s": max(ds),
             "arrival_jitter_p50_s": da[len(da) // 2], "arrival_jitter_p99_s": da[int(0.99 * (len(da) - 1))],
         }
-        n = max(1, min(1000, len(data.lags) // 4))
-        lags = sorted(data.lags[:n]), sorted(data.lags[-n:])
-        timing["drift_s"] = lags[1][len(lags[1]) // 2] - lags[0][len(lags[0]) // 2]
+        if realtime:  # lockstep's simulated time is not paced to the wall clock
+            n = max(1, min(1000, len(data.lags) // 4))
+            lags = sorted(data.lags[:n]), sorted(data.lags[-n:])
+            timing["drift_s"] = lags[1][len(lags[1]) // 2] - lags[0][len(lags[0]) // 2]
     st = data.last_state
     if st is not None:
         timing.update({"overruns": int(st["overruns"]), "late_commands": int(st["late_commands"]),
@@ -101,8 +102,9 @@ def print_summary(s: dict[str, Any]) -> None:
               f"p50 {t.get('arrival_jitter_p50_s', float('nan')) * 1e3:.3f} ms, p99 "
               f"{t.get('arrival_jitter_p99_s', float('nan')) * 1e3:.3f} ms; overruns {t.get('overruns')}, "
               f"late commands {t.get('late_commands')}, watchdog trips {t.get('watchdog_trips')}; "
-              f"simulated time against the wall clock drifted {t.get('drift_s', float('nan')) * 1e3:.3f} ms; "
-              f"energy residual {t.get('energy_residual_J', float('nan')):.2e} J")
+              + (f"simulated time against the wall clock drifted {t['drift_s'] * 1e3:.3f} ms; "
+                 if "drift_s" in t else "")
+              + f"energy residual {t.get('energy_residual_J', float('nan')):.2e} J")
     lost = s.get("analysis", {}).get("losses")
     if lost is not None and lost.get("counted"):
         none = ", ".join(lost["topics_without_messages"])
@@ -195,6 +197,11 @@ class Monitor:
         d = self.data
         return d.stamps[-1] - d.stamps[0] if d.stamps else 0.0
 
+    def reported_until(self) -> float:
+        """Simulated time [s] up to which every period's report has arrived."""
+        c = self.data.cycles
+        return c[-1].period_start + c[-1].period if c else 0.0
+
     def progress(self) -> None:
         """One line every second of wall time: simulated time, torque against setpoint, charge, rate, overruns."""
         now = time.monotonic()
@@ -239,7 +246,8 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
             if any(p.poll() is not None for p in procs.values()):
                 print("a node exited early; see " + str(logs), file=sys.stderr)
                 break
-            if mon.elapsed() >= args.duration or time.monotonic() - t0 > 20 + 5 * args.duration:
+            # Done once the reports cover the run: they decide the summary (samples run ahead of them).
+            if mon.reported_until() >= args.duration or time.monotonic() - t0 > 20 + 5 * args.duration:
                 break
     finally:
         codes = {n: c for n, c in zip(procs, [stop([p], STOP_BOUND[n])[0] for n, p in procs.items()], strict=True)}
@@ -252,7 +260,7 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
             # The recorder last, once everything it should keep has reached it.
             if recorder is not None:
                 codes["recorder"] = stop([recorder], STOP_BOUND["recorder"])[0]
-    summary = summarize(mon.data, args.duration)
+    summary = summarize(mon.data, args.duration, realtime=args.clock == "realtime")
     summary.update(clock=args.clock, strategy=args.strategy, exit_codes=codes, interrupted=stop_requested.is_set(),
                    logs=str(logs))
     if recorder is not None:

@@ -73,10 +73,11 @@ class OverloadMonitor:
 
     def __init__(self, interval: float) -> None:
         self.interval = interval  # the sample interval being published [s]
-        self._reset(0.0, 0.0, 0.0)
+        self._reset(0.0, 0.0, None)
 
-    def _reset(self, wall: float, cpu: float, lag: float) -> None:
-        self._wall0, self._cpu0, self._lag0 = wall, cpu, lag
+    def _reset(self, wall: float, cpu: float, lag: float | None) -> None:
+        self._wall0, self._cpu0 = wall, cpu
+        self._lag0 = lag  # the lag the window starts from (None: its first sample's)
         self._n = 0
         self._late = 0
 
@@ -84,11 +85,13 @@ class OverloadMonitor:
         """Start afresh (a reset, a new rate)."""
         if interval is not None:
             self.interval = interval
-        self._reset(wall, cpu, 0.0)
+        self._reset(wall, cpu, None)
 
     def sample(self, lag: float, wall: float, cpu: Callable[[], float]) -> Verdict | None:
         """One sample published ``lag`` [s] after its deadline, at ``wall`` (monotonic); ``cpu`` reads the
         process's CPU time [s] (called once per window)."""
+        if self._lag0 is None:
+            self._lag0 = lag
         self._n += 1
         if lag >= self.interval:
             self._late += 1

@@ -104,6 +104,7 @@ class ControllerNode(CvtNode):
         self.previewed = 0  # solves that had a preview covering their horizon
         self.fallbacks = 0  # solves on the last setpoint message (no preview covered the sample)
         self.setpoint = 0.0
+        self.setpoint_received = False
         self.sent_for: int = -1  # period index the last command was computed for
         self.epoch: int | None = None  # the plant's stamp at simulated time 0 [ns]
         self.current = PwmCommand(period=self.params.pwm_period)
@@ -179,6 +180,9 @@ class ControllerNode(CvtNode):
                           f"[-{cap:g}, {cap:g}] N*m (max_spring_torque); keeping {self.setpoint:g} N*m")
             return
         self.setpoint = float(value)
+        self.setpoint_received = True
+        if self.waiting is not None:
+            self.resume()
 
     def on_preview(self, msg: TorquePreview) -> None:
         cap = self.params.max_spring_torque
@@ -241,9 +245,11 @@ class ControllerNode(CvtNode):
         if self.epoch is None or self.preview_stalled:
             return False  # no sample yet, or the preview source has gone quiet
         if self.preview is None:
-            # None yet: wait for it where there is a source (a setpoint node that
-            # starts its profile at the plant's first sample publishes it then).
-            return self.count_publishers("/cvt/torque_preview") > 0
+            # None yet: wait for the first reference, a preview or, where no node publishes
+            # previews, a setpoint (a setpoint node that starts its profile at the plant's
+            # first sample publishes both then). Not waiting because no preview publisher
+            # was discovered yet made a loaded machine's run start from a setpoint of 0.
+            return not self.setpoint_received or self.count_publishers("/cvt/torque_preview") > 0
         need = t_next + horizon if self.ctrl.settings.strategy is Strategy.PREDICTIVE else t_now
         _, t_end = self.preview.span(self.epoch)
         return t_end + 1e-9 < need and self.preview_length >= need - t_now

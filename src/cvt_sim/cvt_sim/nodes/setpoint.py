@@ -34,7 +34,7 @@ from std_msgs.msg import Float64
 from cvt_sim_interfaces.msg import TorquePreview
 
 from .base import CvtNode, ros_time, run_node, seconds_from_stamp
-from .qos import COMMAND_QOS, LATEST_QOS, STREAM_QOS
+from .qos import COMMAND_QOS, STREAM_QOS
 
 if TYPE_CHECKING:
     from ..model import Parameters
@@ -136,7 +136,9 @@ class SetpointNode(CvtNode):
         if not 0.0 < self.preview_interval <= 1.0:
             raise ValueError(f"preview_interval = {self.preview_interval!r} is out of range: allowed (0, 1] [s]")
         self.grid: dict[int, float] = {}  # preview grid index -> profile value [N*m]
-        self.pub_preview = self.create_publisher(TorquePreview, "/cvt/torque_preview", LATEST_QOS) \
+        # As deep as the setpoints: a reader decides how many it keeps (the controller the
+        # newest), and a recorder gets every one.
+        self.pub_preview = self.create_publisher(TorquePreview, "/cvt/torque_preview", COMMAND_QOS) \
             if self.preview_horizon > 0 else None
         rate = float(g("publish_rate_hz"))
         if not 0.0 < rate <= 1000.0:
@@ -149,9 +151,10 @@ class SetpointNode(CvtNode):
 
             def first_state(msg: PlantState) -> None:
                 if self.t0 is None:
-                    # Profile time 0 is the plant's first sample; publish at once so the
-                    # controller answers that very period with the profile's value.
-                    self.t0 = seconds_from_stamp(msg.header.stamp)
+                    # Profile time 0 is the plant's time 0 (the stamp less the sample's own
+                    # simulated time: the same whichever sample reaches this node first);
+                    # publish at once so the controller answers that very period with it.
+                    self.t0 = seconds_from_stamp(msg.header.stamp) - (msg.period_start + msg.time_in_period)
                     self.tick()
                     # One sample was all it needed: the rest (a thousand a simulated second) is not read.
                     self.destroy_subscription(self.first_state_sub)

@@ -1,0 +1,76 @@
+"""Overload is loud: a plant asked for a rate no machine holds says so, and acts on overload_policy.
+
+100 kHz samples (three messages each) is beyond what the Python publisher can
+hold anywhere; the monitor judges every half second of wall time.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from typing import Any
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
+
+from nodes_harness import Nodes, Probe  # noqa: E402
+
+RATE = "publish_rate_hz:=100000.0"
+
+
+def _log_times(log: str, pattern: str) -> list[float]:
+    """ROS log timestamps [s] of the lines matching ``pattern``."""
+    return [float(m.group(1)) for m in re.finditer(r"\[(\d+\.\d+)\] \[plant\]: " + pattern, log)]
+
+
+def _wait_log(nodes: Nodes, pattern: str, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if re.search(pattern, nodes.log("plant")):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_overload_stop_logs_the_error_within_2_s_and_exits_3(tmp_path: Any) -> None:
+    nodes = Nodes(tmp_path)
+    p = nodes.start("plant", "-p", RATE, "-p", "overload_policy:=stop")
+    code = p.wait(timeout=60)
+    nodes.procs.clear()
+    log = nodes.log("plant")
+    assert code == 3, log[-2000:]
+    started = _log_times(log, "publishing thread") or _log_times(log, "plant: realtime clock")
+    errors = _log_times(log, "overload: this machine cannot hold 100000 Hz")
+    assert started and errors and errors[0] - started[0] <= 2.0, log[-2000:]
+    line = next(x for x in log.splitlines() if "overload: this machine" in x)
+    assert re.search(r"\d+ us of CPU per sample; it held \d+ samples/s", line), line
+
+
+def test_overload_degrade_settles_at_a_rate_it_holds_on_the_same_grid(nodes: Nodes, probe: Probe) -> None:
+    nodes.start("plant", "-p", RATE, "-p", "overload_policy:=degrade")
+    assert _wait_log(nodes, "overload_policy degrade: publishing every", 30.0), nodes.log("plant")[-2000:]
+    assert _wait_log(nodes, "overload over: holding", 60.0), nodes.log("plant")[-3000:]
+    got: list[Any] = []
+    from cvt_sim.nodes.qos import STREAM_QOS
+    from cvt_sim_interfaces.msg import PlantState
+
+    probe.node.create_subscription(PlantState, "/cvt/state", got.append, STREAM_QOS)
+    assert probe.spin_until(lambda: len(got) >= 50, 20.0)
+    last = got[-1]
+    assert 0 < last.publish_rate < 100000.0 and not last.overloaded, (last.publish_rate, last.overloaded)
+    stride_ns = round(1e9 / last.publish_rate)
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got[-20:]]
+    assert all(s % stride_ns == (stamps[0] % stride_ns) for s in stamps)  # on the degraded grid
+    assert stride_ns % 10_000 == 0  # a whole multiple of the 10 us grid asked for
+
+
+def test_overload_warn_flags_it_and_runs_on(nodes: Nodes, probe: Probe) -> None:
+    nodes.start("plant", "-p", RATE)
+    assert _wait_log(nodes, "overload: this machine cannot hold", 30.0), nodes.log("plant")[-2000:]
+    got: list[Any] = []
+    from cvt_sim.nodes.qos import STREAM_QOS
+    from cvt_sim_interfaces.msg import PlantState
+
+    probe.node.create_subscription(PlantState, "/cvt/state", got.append, STREAM_QOS)
+    assert probe.spin_until(lambda: any(m.overloaded for m in got), 20.0)
