@@ -113,6 +113,7 @@ def run_one(sc: BenchScenario, strategy: str, share: Path, env: dict[str, str], 
     from rclpy.node import Node
 
     from cvt_sim.nodes.qos import LATEST_QOS, LOCKSTEP_STREAM_QOS
+    from cvt_sim.nodes.ready import ReadyMarker
     from cvt_sim.procs import node_command, start, stop
     from cvt_sim_interfaces.msg import CycleReport, PlantState, TorquePreview
 
@@ -140,8 +141,9 @@ def run_one(sc: BenchScenario, strategy: str, share: Path, env: dict[str, str], 
             data.states[1:] = [m]
             data.end = t
 
-    node.create_subscription(PlantState, "/cvt/state", on_state, LOCKSTEP_STREAM_QOS)
-    node.create_subscription(CycleReport, "/cvt/cycle", data.cycles.append, LOCKSTEP_STREAM_QOS)
+    subs = [node.create_subscription(PlantState, "/cvt/state", on_state, LOCKSTEP_STREAM_QOS),
+            node.create_subscription(CycleReport, "/cvt/cycle", data.cycles.append, LOCKSTEP_STREAM_QOS)]
+    ReadyMarker(node, lambda: subs)  # the lockstep plant waits until this monitor is matched
     tag = f"{sc.name}_{strategy}"
     procs = [
         start([*node_command("setpoint"), "--ros-args", *files, *over, *sim,

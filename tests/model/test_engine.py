@@ -74,6 +74,14 @@ def test_the_rest_of_a_period_from_where_the_plant_stands() -> None:
     with pytest.raises(ValueError, match="latched at a period boundary"):
         plant.advance_to(0.06)
         run_period(plant, SAMPLE_NS, cmd)
+    # Standing on a sample instant (whose float time rounds past it): the rest starts after it.
+    plant = Plant()
+    plant.apply_at_boundary(cmd)
+    plant.advance_to(0.05)
+    plant.advance_to(0.06)
+    assert plant.time > 0.06
+    rest = run_period(plant, SAMPLE_NS)
+    assert rest.times_ns[0] == 61_000_000
 
 
 def test_grid_times() -> None:

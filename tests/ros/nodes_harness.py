@@ -22,6 +22,7 @@ from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from cvt_sim.nodes.qos import COMMAND_QOS, STREAM_QOS  # noqa: E402
+from cvt_sim.nodes.ready import ReadyMarker  # noqa: E402
 from cvt_sim.wire.convert import stamp_ns  # noqa: E402
 from cvt_sim_interfaces.msg import CycleReport, PlantState  # noqa: E402
 
@@ -97,8 +98,10 @@ class Probe:
         self.node = Node(name)
         self.states: list[Any] = []
         self.cycles: list[Any] = []
-        self.node.create_subscription(PlantState, "/cvt/state", self.states.append, STREAM_QOS)
-        self.node.create_subscription(CycleReport, "/cvt/cycle", self.cycles.append, STREAM_QOS)
+        subs = [self.node.create_subscription(PlantState, "/cvt/state", self.states.append, STREAM_QOS),
+                self.node.create_subscription(CycleReport, "/cvt/cycle", self.cycles.append, STREAM_QOS)]
+        # A plant waiting for its readers waits for this probe to be matched (spin it meanwhile).
+        self.ready = ReadyMarker(self.node, lambda: subs)
         self.setpoint_pub = self.node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
 
     def spin_until(self, cond: Callable[[], bool], timeout: float) -> bool:

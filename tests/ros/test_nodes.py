@@ -213,7 +213,8 @@ def _predictive_run(nodes: Nodes, name: str) -> tuple[Probe, str]:
     nodes.start("controller", "--params-file", road, *sim, "-p", "strategy:=predictive", "-p", "min_dwell:=1e-4")
     _wait_subscribers(probe)
     nodes.start("plant", "--params-file", road, "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=1000.0",
-                "-p", "lockstep_min_subscribers:=3")
+                "-p", "lockstep_min_subscribers:=2", "-p", "lockstep_min_clock_subscribers:=2")  # controller,
+    # this probe; the setpoint node reads /clock (and the plant's parameters), not the state
     ok = probe.spin_until(lambda: bool(probe.cycles) and probe.cycles[-1].period_start > 1.5, 90.0)
     assert ok, nodes.log("plant")[-800:] + nodes.log("controller")[-800:]
     codes = nodes.close()

@@ -54,7 +54,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
                   f" {r.paper_error_norm:8.4f} {r.rel_diff:+10.2%} {r.continuous_ts_percent:16.5f}"
                   f" {r.continuous_error_norm:9.4f}")
     if args.out:
-        from . import plots
+        from . import paper_figures as plots
 
         out = Path(args.out)
         samples, _ = hysteresis_run(p)

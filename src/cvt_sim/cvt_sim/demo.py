@@ -139,9 +139,10 @@ def node_commands(args: argparse.Namespace, bag: Path, readers: int) -> dict[str
                      "-p", f"name:={bag.name}"],
         "plant": [*node_command("plant"), "--ros-args", "-p", f"clock_mode:={args.clock}",
                   "-p", f"publish_rate_hz:={args.rate}", "-p", f"load_torque:={DEMO_LOAD}",
-                  # Time 0 once controller, setpoint, this monitor (and the recorder) all read
-                  # the state: the recording and the summary miss nothing.
-                  "-p", f"lockstep_min_subscribers:={readers}", "-p", f"realtime_min_subscribers:={readers}"],
+                  # Time 0 once controller, this monitor (and the recorder) read the state, and
+                  # in lockstep controller and setpoint node /clock: nothing is missed.
+                  "-p", f"lockstep_min_subscribers:={readers}", "-p", f"realtime_min_subscribers:={readers}",
+                  "-p", "lockstep_min_clock_subscribers:=2"],
         "controller": [*node_command("controller"), "--ros-args", "-p", f"strategy:={args.strategy}", *sim],
         "setpoint": [*node_command("setpoint"), "--ros-args", "-p", "profile:=steps",
                      "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}", "-p", "value:=600.0",
@@ -162,6 +163,7 @@ class Monitor:
         from cvt_sim_interfaces.msg import CycleReport, PlantState
 
         from .nodes.qos import LOCKSTEP_STREAM_QOS, STREAM_QOS
+        from .nodes.ready import ReadyMarker
         from .wire.convert import Wire
 
         self.data = Collected()
@@ -169,9 +171,10 @@ class Monitor:
         self.node = Node("cvt_demo_monitor", parameter_overrides=[])
         # Lockstep: keep-all, so that the plant waits for this summary rather than losing reports.
         qos = LOCKSTEP_STREAM_QOS if lockstep else STREAM_QOS
-        self.node.create_subscription(CycleReport, "/cvt/cycle", self.data.cycles.append, qos)
+        cycles = self.node.create_subscription(CycleReport, "/cvt/cycle", self.data.cycles.append, qos)
         self.state_type = PlantState
         self.state_sub = self.node.create_subscription(PlantState, "/cvt/state", self.on_state, STREAM_QOS, raw=True)
+        self.ready = ReadyMarker(self.node, lambda: [cycles, self.state_sub])  # the plant starts once matched
         self.quiet = quiet
         self.shown = 0.0
 
@@ -223,7 +226,7 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
 
     record = not args.no_record
     bag = Path(args.bag_dir) / datetime.now().strftime("demo_%Y%m%d_%H%M%S")
-    cmds = node_commands(args, bag, 4 if record else 3)
+    cmds = node_commands(args, bag, 3 if record else 2)  # controller, this monitor (and the recorder)
     # Ctrl-C (or SIGTERM) sets a flag: the run then stops its nodes, the recorder
     # last, and prints what it has (rclpy's own handler would tear the context down).
     stop_requested = threading.Event()

@@ -12,76 +12,13 @@ from __future__ import annotations
 import csv
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from ..wire.convert import stamp_ns
-from .reader import bag_counts, bag_custom_data, decoded_messages
-
-STATE_FIELDS = ("mode", "flywheel_angle", "spring_input_angle", "output_angle", "flywheel_speed",
-                "spring_input_speed", "output_speed", "spring_torque", "damper_torque", "flywheel_energy",
-                "output_energy", "spring_energy", "input_work", "load_work", "dissipated", "energy_residual",
-                "overruns", "late_commands", "watchdog_trips")
-
-
-@dataclass
-class Run:
-    """A recorded run in arrays; times [s] are simulated time since the plant's start."""
-
-    cycles: list[Any] = field(default_factory=list)
-    state_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    state_stamp_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # as recorded
-    state_log: np.ndarray = field(default_factory=lambda: np.zeros(0))   # recorder receive time [s]
-    state: dict[str, np.ndarray] = field(default_factory=dict)
-    setpoint_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    setpoint: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    commands: list[Any] = field(default_factory=list)
-    parameters: dict[str, Any] = field(default_factory=dict)
-    counts: dict[str, int] = field(default_factory=dict)
-
-
-def load_run(bag: str | Path) -> Run:
-    run = Run(counts=bag_counts(bag))
-    stamps: list[int] = []
-    logs: list[int] = []
-    rows: dict[str, list[float]] = {k: [] for k in STATE_FIELDS}
-    sp_log: list[int] = []
-    sp: list[float] = []
-    for topic, t, msg in decoded_messages(bag, {"/cvt/state", "/cvt/cycle", "/cvt/torque_setpoint",
-                                                "/cvt/pwm_cmd", "/cvt/parameters"}):
-        if topic == "/cvt/state":
-            stamps.append(stamp_ns(msg))
-            logs.append(t)
-            for k in STATE_FIELDS:
-                rows[k].append(getattr(msg, k))
-        elif topic == "/cvt/cycle":
-            run.cycles.append(msg)
-        elif topic == "/cvt/torque_setpoint":
-            sp_log.append(t)
-            sp.append(msg.data)
-        elif topic == "/cvt/pwm_cmd":
-            run.commands.append((t, msg))
-        elif topic == "/cvt/parameters":
-            doc = yaml.safe_load(msg.data)
-            if isinstance(doc, dict):
-                run.parameters = doc
-    epoch = int(run.parameters.get("epoch_ns", stamps[0] if stamps else 0))
-    st = np.array(stamps, dtype=np.int64)
-    run.state_stamp_ns = st
-    run.state_t = (st - epoch) / 1e9
-    run.state_log = np.array(logs, dtype=np.int64) / 1e9
-    run.state = {k: np.array(v, dtype=float) for k, v in rows.items()}
-    # Setpoints carry no stamp: their receive times mapped onto simulated time via the states'.
-    if sp and run.state_log.size > 1:
-        run.setpoint_t = np.interp(np.array(sp_log) / 1e9, run.state_log, run.state_t)
-    else:
-        run.setpoint_t = np.array(sp_log, dtype=float) / 1e9
-    run.setpoint = np.array(sp, dtype=float)
-    return run
+from .reader import bag_custom_data
+from .run import Run, load_run
 
 
 def phase_figures(reports: Sequence[Any]) -> dict[str, Any]:
@@ -141,23 +78,29 @@ def timing_figures(run: Run) -> dict[str, Any]:
     dlog = np.abs(np.diff(log) - step)
     span = float(t[-1] - t[0])
     wall = float(log[-1] - log[0])
-    return {
+    out: dict[str, Any] = {
         "samples": int(t.size),
         "rate_hz": (t.size - 1) / span if span > 0 else math.nan,
         "samples_missing": int(max(round(span / step) + 1 - t.size, 0)) if step > 0 else 0,
         "stamp_step_min_s": float(steps.min()), "stamp_step_max_s": float(steps.max()),
         "receive_jitter_p50_s": float(np.percentile(dlog, 50)), "receive_jitter_p99_s": float(np.percentile(dlog, 99)),
         "sim_s_per_wall_s": span / wall if wall > 0 else math.nan,
-        "overruns": int(s["overruns"][-1] - s["overruns"][0]),
-        "late_commands": int(s["late_commands"][-1] - s["late_commands"][0]),
-        "watchdog_trips": int(s["watchdog_trips"][-1] - s["watchdog_trips"][0]),
     }
+    # Counters over the recording, as far as this bag's PlantState has them.
+    for name in ("overruns", "late_commands", "watchdog_trips", "refused_commands"):
+        if run.has(name):
+            out[name] = int(s[name][-1] - s[name][0])
+    if run.has("overloaded"):
+        out["overloaded_samples"] = int(np.count_nonzero(s["overloaded"]))
+    return out
 
 
 def energy_balance(run: Run) -> dict[str, float]:
     """Stored energy change against net work between the first and last state sample."""
     s = run.state
-    if run.state_t.size < 2:
+    need = ("flywheel_energy", "output_energy", "spring_energy", "input_work", "load_work", "dissipated",
+            "energy_residual")
+    if run.state_t.size < 2 or not all(run.has(k) for k in need):
         return {}
     stored = s["flywheel_energy"] + s["output_energy"] + s["spring_energy"]
     net = s["input_work"] - s["load_work"] - s["dissipated"]
@@ -191,13 +134,14 @@ def analyze(bag: str | Path, out: str | Path | None = None) -> dict[str, Any]:
         "timing": timing_figures(run),
         "message_counts": run.counts,
         "losses": losses(bag),
+        "missing_fields": list(run.missing),
         "parameters": run.parameters,
     }
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         result["csv"] = str(write_csv(run, out / "samples.csv"))
-        from .plots import plot_run
+        from .run_plots import plot_run
 
         result["plots"] = [str(p) for p in plot_run(run, out)]
     return result
@@ -234,10 +178,16 @@ def print_report(r: dict[str, Any]) -> None:
               f"{e['net_work_J']:.6g} J, residual {e['residual_J']:.3e} J ({e['relative_residual']:.1e} relative)")
     t = r["timing"]
     if t.get("samples", 0) >= 3:
+        counters = ", ".join(f"{k.replace('_', ' ')} {t[k]}" for k in ("overruns", "late_commands", "watchdog_trips",
+                                                                       "refused_commands", "overloaded_samples")
+                             if k in t)
         print(f"timing: {t['samples']} samples at {t['rate_hz']:.3f} Hz (simulated), {t['samples_missing']} "
               f"missing; receive jitter p50 {t['receive_jitter_p50_s'] * 1e3:.3f} ms, p99 "
               f"{t['receive_jitter_p99_s'] * 1e3:.3f} ms; {t['sim_s_per_wall_s']:.2f} simulated s per wall s; "
-              f"overruns {t['overruns']}, late commands {t['late_commands']}, watchdog trips {t['watchdog_trips']}")
+              f"{counters}")
+    if r["missing_fields"]:
+        print(f"this bag's PlantState has no {', '.join(r['missing_fields'])} (written by an older version): "
+              "those figures are left out")
     print("messages: " + ", ".join(f"{k} {v}" for k, v in sorted(r["message_counts"].items())))
     lost = r["losses"]
     if not lost["counted"]:

@@ -67,15 +67,24 @@ def raw_messages(bag: str | Path, topics: set[str] | None = None) -> Iterator[Ra
                              msg.publish_time, msg.sequence, qos[channel.id])
 
 
-def decoded_messages(bag: str | Path, topics: set[str] | None = None) -> Iterator[tuple[str, int, Any]]:
-    """(topic, log_time [ns], message) with rosbags, types from the embedded definitions."""
+@dataclass
+class DecodedMessage:
+    topic: str
+    log_time: int      # recorder receive time [ns]
+    publish_time: int  # the publisher's clock at publish (DDS source timestamp) [ns]
+    message: Any       # decoded with the bag's own definitions
+
+
+def decoded_messages(bag: str | Path, topics: set[str] | None = None) -> Iterator[DecodedMessage]:
+    """Every message of ``topics`` in log-time order, decoded by rosbags with the embedded definitions."""
     from rosbags.highlevel import AnyReader
 
     p = Path(bag)
-    with AnyReader([p if p.is_dir() else p.parent]) as reader:
-        conns = [c for c in reader.connections if topics is None or c.topic in topics]
-        for conn, t, raw in reader.messages(connections=conns):
-            yield conn.topic, t, reader.deserialize(raw, conn.msgtype)
+    with AnyReader([p if p.is_dir() else p.parent]) as types, mcap_file(bag).open("rb") as f:
+        for schema, channel, msg in make_reader(f).iter_messages(topics=list(topics) if topics else None,
+                                                                 log_time_order=True):
+            yield DecodedMessage(channel.topic, msg.log_time, msg.publish_time,
+                                 types.deserialize(msg.data, schema.name if schema else ""))
 
 
 def recover(bag: str | Path, out: str | Path | None = None) -> BagStats:
@@ -142,5 +151,5 @@ def bag_counts(bag: str | Path) -> dict[str, int]:
     return {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
 
 
-__all__ = ["RawMessage", "TopicInfo", "bag_counts", "bag_custom_data", "bag_topics", "decoded_messages", "mcap_file",
-           "raw_messages", "recover", "write_metadata"]
+__all__ = ["DecodedMessage", "RawMessage", "TopicInfo", "bag_counts", "bag_custom_data", "bag_topics",
+           "decoded_messages", "mcap_file", "raw_messages", "recover", "write_metadata"]

@@ -20,7 +20,7 @@ from ..model import Parameters, Plant, PwmCommand
 from ..model.engine import run_period
 from ..model.modes import FloatArray
 from ..wire.convert import command_from_msg
-from .analyze import load_run
+from .run import load_run
 
 COMPARED = ("flywheel_angle", "output_angle", "flywheel_speed", "output_speed", "spring_input_angle")
 

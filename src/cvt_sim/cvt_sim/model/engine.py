@@ -67,8 +67,9 @@ def run_period(plant: Plant, sample_ns: int, command: PwmCommand | None = None) 
 
     ``command`` (at a period start only) is latched first; without one the
     plant runs the command it has. Returns the period's samples on the grid
-    of ``sample_ns`` [ns] and its report; the plant is left at the next
-    period's start, its (pending or repeated) command applied.
+    of ``sample_ns`` [ns] (from the period start, or after the plant's instant
+    in mid-period) and its report; the plant is left at the next period's
+    start, its (pending or repeated) command applied.
     """
     if command is not None and plant.offset != 0.0:
         raise ValueError(f"a command is latched at a period boundary; the plant is {plant.offset!r} s into "
@@ -76,8 +77,10 @@ def run_period(plant: Plant, sample_ns: int, command: PwmCommand | None = None) 
     first = plant.apply_at_boundary(command) if command is not None else None
     index, start_ns, cmd = plant.period_index, plant.period_start_ns, plant.command
     t_in, t_out = plant.input_torque, plant.load_torque
-    now_ns = round(plant.time * 1e9)
     end_ns = start_ns + cmd.period_ns
+    # In mid-period (the rest of it after a change) the sample at the plant's own
+    # instant is the one already taken; the float time there may round past it.
+    now_ns = start_ns if plant.offset == 0.0 else round(plant.time * 1e9) + 1
     times_ns = grid_times_ns(now_ns, end_ns, sample_ns)
     res = plant.advance_to(end_ns / 1e9, times_ns / 1e9, work=True)
     s = res.samples

@@ -59,6 +59,7 @@ from ..model.switching import ActuatorLimits, AdaptivePeriod
 from ..wire.convert import StateSample, Wire, stamp_ns, state_sample
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, ros_time, run_node
 from .qos import COMMAND_QOS, LATEST_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
+from .ready import ReadyMarker
 
 PREVIEW_KEEP = 2.0  # [s] of points kept from earlier previews
 # [s] of wall time a lockstep answer waits for a preview reaching its reference: a
@@ -122,6 +123,7 @@ class ControllerNode(CvtNode):
         # than everything else the controller does (in lockstep, twenty thousand a second).
         self.wire = Wire()
         self.state_sub = self.create_subscription(PlantState, "/cvt/state", self.on_state_data, control, raw=True)
+        self.ready = ReadyMarker(self, lambda: [self.state_sub])  # the plant waits for it before its first sample
         self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
         self.create_subscription(TorquePreview, "/cvt/torque_preview", self.on_preview,
                                  LATEST_QOS if self.sim_time else REALTIME_CONTROL_QOS)

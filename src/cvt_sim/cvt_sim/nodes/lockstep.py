@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..model.engine import run_period
 from ..wire.convert import EncodedPeriod
+from .ready import waiting_for
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -76,12 +77,15 @@ class LockstepClock:
         waited = 0.0
         while node.running and not (node.count_publishers("/cvt/pwm_cmd") > 0
                                     and node.streams.state.get_subscription_count() >= need
-                                    and clock.get_subscription_count() >= need_clock):
+                                    and clock.get_subscription_count() >= need_clock
+                                    and node.streams.all_ready(node)):
             time.sleep(0.05)
             waited += 0.05
             if abs(waited - 5.0) < 0.025 or waited % 30.0 < 0.05 < waited:
                 node.get_logger().info(f"lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd "
-                                       f"({need} readers of /cvt/state, {need_clock} of /clock)")
+                                       f"({need} readers of /cvt/state, {need_clock} of /clock; not ready yet: "
+                                       f"{', '.join(sorted(waiting_for(node))) or 'none'})")
+        node.get_logger().info(f"lockstep: starting; /cvt/state read by {node.streams.readers(node)}")
 
     def _loop(self) -> None:
         node = self.node

@@ -51,6 +51,7 @@ from ..timing import OverloadPolicy
 from ..wire.convert import Wire, command_from_msg, stamp_ns
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, run_node
 from .qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_STREAM_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
+from .ready import waiting_for
 
 MAX_RATE_HZ = 100_000.0
 
@@ -118,6 +119,31 @@ class Streams:
     def all(self) -> list[Any]:
         return [p for p in (self.params, self.joint, self.torque, self.state, self.cycle, self.clock)
                 if p is not None]
+
+    def samples(self) -> list[Any]:
+        return [p for p in (self.joint, self.torque, self.state, self.cycle, self.clock) if p is not None]
+
+    def readers_matched(self, node: CvtNode) -> bool:
+        """Every reader the graph shows on each sample stream is matched to its writer.
+
+        A reader a writer has not matched yet gets nothing published before the
+        match (volatile durability): a recorder whose joint_states reader lags its
+        state reader would lose the first samples of that stream.
+        """
+        return all(p.get_subscription_count() >= len(node.get_subscriptions_info_by_topic(p.topic_name))
+                   for p in self.samples())
+
+    def all_ready(self, node: CvtNode) -> bool:
+        """Every announced reader is matched on its side, and every reader in the graph on ours."""
+        if waiting_for(node):
+            return False
+        time.sleep(0.2)  # a ready reader's last subscriptions show in the graph within moments
+        return not waiting_for(node) and self.readers_matched(node)
+
+    def readers(self, node: CvtNode) -> str:
+        """Who reads the state, by node name (for the start-up log)."""
+        subs = node.get_subscriptions_info_by_topic(self.state.topic_name)
+        return ", ".join(sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in subs)) or "nobody"
 
 
 class PlantNode(CvtNode):

@@ -201,9 +201,10 @@ class RealtimeClock:
         node = self.node
         need = int(node.settings["realtime_min_subscribers"])
         if need > 0:
-            while node.running and node.streams.state.get_subscription_count() < need:
+            while node.running and not (node.streams.state.get_subscription_count() >= need
+                                        and node.streams.all_ready(node)):
                 time.sleep(0.02)
-            time.sleep(0.2)  # the same readers' other topics match within moments of the first
+            node.get_logger().info(f"starting; /cvt/state read by {node.streams.readers(node)}")
         with self.cond:
             self._start_wall()
         self._raise_priority()

@@ -35,6 +35,7 @@ from ..bag.losses import SequenceTracker
 from ..bag.writer import BagWriter
 from ..model.params import FieldSpec
 from .base import CvtNode, RateLimitedLog, run_node
+from .ready import ReadyMarker
 
 _NS_MAX = {"sec": 2147483647, "nsec": 4294967295}
 
@@ -118,9 +119,16 @@ class RecorderNode(CvtNode):
         for topic, (type_name, latched) in KNOWN_TOPICS.items():
             if self._wanted(topic):
                 self._subscribe(topic, type_name, reliable=True, latched=latched)
+        # The plant waits until these have matched its writers (on this side): none of its first samples is lost.
+        self.ready = ReadyMarker(self, self._plant_streams)
         self.discover()
         self.create_timer(s["discovery_interval_s"], self.discover)
         self.create_timer(0.1, self.flush)  # quiet topics: chunks still close on time
+
+    def _plant_streams(self) -> list[Any]:
+        """The subscriptions to the plant's sample streams (and /clock where a plant publishes it)."""
+        topics = [*PLANT_STREAMS, *(("/clock",) if self.count_publishers("/clock") > 0 else ())]
+        return [self.subs[t] for t in topics if self.subs.get(t) is not None]
 
     def _wanted(self, topic: str) -> bool:
         return any(fnmatch.fnmatchcase(topic, p) for p in self.patterns)

@@ -29,12 +29,12 @@ import yaml
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 
 from cvt_sim_interfaces.msg import TorquePreview
 
-from .base import CvtNode, ros_time, run_node, seconds_from_stamp
-from .qos import COMMAND_QOS, STREAM_QOS
+from .base import CvtNode, ros_time, run_node
+from .qos import COMMAND_QOS, LATCHED_QOS
 
 if TYPE_CHECKING:
     from ..model import Parameters
@@ -122,7 +122,8 @@ class SetpointNode(CvtNode):
         d("preview_interval", 0.005, ParameterDescriptor(description="torque_preview: point spacing [s], (0, 1]"))
         d("publish_rate_hz", 20.0, ParameterDescriptor(description="publication rate [Hz], (0, 1000]"))
         d("start_with_plant", True, ParameterDescriptor(
-            description="start the profile at the plant's first sample (its stamp), else at this node's start"))
+            description="start the profile at the plant's time 0 (its epoch, from /cvt/parameters), else at this "
+                        "node's start"))
         g = lambda name: self.get_parameter(name).value
         self.profile = make_profile(
             str(g("profile")), value=float(g("value")), times=[float(v) for v in g("times")],
@@ -147,18 +148,10 @@ class SetpointNode(CvtNode):
         self.t0: float | None = None
         self.last_tick_ns: int | None = None  # the clock at the last publish [ns]
         if bool(g("start_with_plant")):
-            from cvt_sim_interfaces.msg import PlantState
-
-            def first_state(msg: PlantState) -> None:
-                if self.t0 is None:
-                    # Profile time 0 is the plant's time 0 (the stamp less the sample's own
-                    # simulated time: the same whichever sample reaches this node first);
-                    # publish at once so the controller answers that very period with it.
-                    self.t0 = seconds_from_stamp(msg.header.stamp) - (msg.period_start + msg.time_in_period)
-                    self.tick()
-                    # One sample was all it needed: the rest (a thousand a simulated second) is not read.
-                    self.destroy_subscription(self.first_state_sub)
-            self.first_state_sub = self.create_subscription(PlantState, "/cvt/state", first_state, STREAM_QOS)
+            # Profile time 0 is the plant's time 0, from its latched parameters (its epoch):
+            # a late joiner gets them, where the first samples may have passed it by. A
+            # reset moves the epoch, and the profile starts again with the plant.
+            self.create_subscription(String, "/cvt/parameters", self.on_plant_parameters, LATCHED_QOS)
         else:
             self.t0 = self.get_clock().now().nanoseconds / 1e9
             self.tick()
@@ -170,6 +163,15 @@ class SetpointNode(CvtNode):
             # clock meanwhile; they are the same values, so the run does not change.
             self.create_timer(0.1, self.tick_if_still, clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(1.0 / rate, self.tick)
+
+    def on_plant_parameters(self, msg: String) -> None:
+        doc = yaml.safe_load(msg.data)
+        epoch = doc.get("epoch_ns") if isinstance(doc, dict) else None
+        if not isinstance(epoch, int):
+            return
+        if self.t0 != epoch / 1e9:
+            self.t0 = epoch / 1e9
+            self.tick()  # at once: the controller has the profile before the plant's first sample
 
     def tick_if_still(self) -> None:
         if self.last_tick_ns is not None and self.get_clock().now().nanoseconds == self.last_tick_ns:

@@ -8,10 +8,10 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-from matplotlib.figure import Figure
 
+from .figures import save_figure
 from .model.paper import Table3Row
-from .model.plant import Samples
+from .model.samples import Samples
 
 
 def figure5(samples: Samples, load_torque: float, path: Path) -> Path:
@@ -48,11 +48,3 @@ def figure7(rows: list[Table3Row], path: Path) -> Path:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return save_figure(fig, path)
-
-
-def save_figure(fig: Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -11,13 +10,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..plots import save_figure
-
-if TYPE_CHECKING:
-    from .analyze import Run
+from ..figures import save_figure
+from .run import Run
 
 
-def plot_run(run: "Run", out: Path) -> list[Path]:
+def plot_run(run: Run, out: Path) -> list[Path]:
     """Spring torque against setpoint, shaft speeds, energies, per-period error."""
     t, s = run.state_t, run.state
     paths = []
