@@ -42,6 +42,14 @@ def _demo(tmp: Path, name: str, *, confined: bool) -> dict[str, Any]:
     return dict(json.loads(r.stdout.strip().splitlines()[-1]))
 
 
+def _first_periods(summary: dict[str, Any]) -> list[tuple[int, float, float]]:
+    """(index, reference, on-time) of the first periods recorded, for a failure's message."""
+    from cvt_sim.bag.run import load_run
+
+    cycles = sorted(load_run(summary["bag"]).cycles, key=lambda c: c.period_index)
+    return [(c.period_index, c.torque_reference, c.on_time) for c in cycles[:6]]
+
+
 @pytest.mark.skipif(not Path("/usr/bin/taskset").exists(), reason="needs taskset (util-linux)")
 def test_lockstep_demo_is_the_same_on_one_core_beside_a_cpu_hog(tmp_path: Path) -> None:
     free = _demo(tmp_path, "free", confined=False)
@@ -49,7 +57,8 @@ def test_lockstep_demo_is_the_same_on_one_core_beside_a_cpu_hog(tmp_path: Path) 
     for s in (free, starved):
         assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
         assert s["analysis"]["losses"]["total"] == 0, s["analysis"]["losses"]
-    assert [p["periods"] for p in free["phases"]] == [p["periods"] for p in starved["phases"]]
+    assert [p["periods"] for p in free["phases"]] == [p["periods"] for p in starved["phases"]], (
+        _first_periods(free), _first_periods(starved))
     assert all(p["periods"] > 0 for p in free["phases"])
     # The figures of every phase, to the last bit: the run is the same.
     assert free["phases"] == starved["phases"]

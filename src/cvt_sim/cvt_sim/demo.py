@@ -115,7 +115,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="demo", description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--duration", type=float, default=12.0, help="simulated seconds (default 12)")
     ap.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
-    ap.add_argument("--strategy", choices=("threshold", "optimal", "predictive"), default="threshold",
+    from .model.strategy import Strategy
+
+    ap.add_argument("--strategy", choices=[m.value for m in Strategy], default="threshold",
                     help="the controller's strategy parameter (default threshold, the paper's rule)")
     ap.add_argument("--rate", type=float, default=1000.0, help="plant sample rate [Hz]")
     ap.add_argument("--json", action="store_true", help="print the summary as one JSON object")

@@ -23,7 +23,7 @@ from .params import Parameters
 from .plant import Plant
 from .report import PeriodReport
 from .roadload import state_of_charge
-from .strategy import ControllerSettings, PwmController, Strategy
+from .strategy import ControllerSettings, PwmController
 
 
 @dataclass
@@ -49,13 +49,13 @@ def run_closed_loop(params: Parameters, reference: Callable[[float], float], dur
                     preview: bool | None = None) -> LoopResult:
     """Run ``duration`` [s] of closed loop tracking ``reference`` (time [s] -> torque [N*m]).
 
-    ``preview`` (default: for ``predictive`` only) lets the controller see
+    ``preview`` (default: for the strategies that look ahead) lets the controller see
     the reference ahead; without it the reference is held at its value at
     decision time.
     """
     settings = settings or ControllerSettings()
     ctrl = PwmController(settings)
-    sees_ahead = settings.strategy is Strategy.PREDICTIVE if preview is None else preview
+    sees_ahead = settings.capabilities.looks_ahead if preview is None else preview
     plant = Plant(params, PwmCommand(period=params.pwm_period))
     sample_ns = round(sample_interval * 1e9)
     reports: list[PeriodReport] = []

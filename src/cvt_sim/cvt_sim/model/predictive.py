@@ -32,8 +32,21 @@ from scipy.optimize import minimize_scalar
 from .commands import PwmCommand
 from .control import threshold_on_time
 from .modes import Actuator
+from .params import FieldSpec
 from .plant import Plant
 from .switching import ActuatorLimits
+
+# The search's settings (horizon is the controller's parameter), each with its range.
+PREDICTIVE_FIELDS: tuple[FieldSpec, ...] = (
+    FieldSpec("horizon", "periods", "predictive: periods optimised together", low=1, high=20, kind=int, default=2,
+              read_only=True),
+    FieldSpec("passes", "", "predictive: coordinate-descent sweeps per solve", low=1, high=10, kind=int, default=1,
+              read_only=True),
+    FieldSpec("xatol", "s", "predictive: on-time resolution of the search", low=0.0, high=1e-3, low_inclusive=False,
+              default=1e-7, read_only=True),
+    FieldSpec("max_evaluations", "", "predictive: Brent evaluations per bracket", low=1, high=1000, kind=int,
+              default=20, read_only=True),
+)
 
 
 @dataclass(frozen=True)
@@ -46,10 +59,8 @@ class PredictiveSettings:
     max_evaluations: int = 20  # Brent evaluations per bracket
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.horizon, int) and 1 <= self.horizon <= 20):
-            raise ValueError(f"horizon = {self.horizon!r} is out of range: allowed integers [1, 20] [periods]")
-        if not (isinstance(self.passes, int) and 1 <= self.passes <= 10):
-            raise ValueError(f"passes = {self.passes!r} is out of range: allowed integers [1, 10]")
+        for spec in PREDICTIVE_FIELDS:
+            spec.check(getattr(self, spec.attr or spec.name))
 
 
 @dataclass
@@ -86,43 +97,56 @@ def solve_horizon(model: Plant, references: list[float], period: float, *,
     earlier plan's on-times to start from.
     """
     t_start = time.perf_counter()
-    limits = limits or ActuatorLimits()
-    settings = settings or PredictiveSettings()
-    n = len(references)
-    acts = [actuator_for(r) for r in references]
-    cap = model.params.max_spring_torque
-    evals = 0
+    search = _HorizonSearch(model, references, period, limits or ActuatorLimits(), settings or PredictiveSettings())
+    best, plan = search.solve(warm)
+    return Plan(plan, search.acts, list(references), period, best, time.perf_counter() - t_start, search.evals)
 
-    def run(start: Plant, j: int, ons: list[float]) -> tuple[float, Plant]:
+
+class _HorizonSearch:
+    """One solve: the exact predictions it runs, cached by plan prefix, and the descent over them."""
+
+    def __init__(self, model: Plant, references: list[float], period: float, limits: ActuatorLimits,
+                 settings: PredictiveSettings) -> None:
+        self.model = model
+        self.references = references
+        self.period = period
+        self.limits = limits
+        self.settings = settings
+        self.n = len(references)
+        self.acts = [actuator_for(r) for r in references]
+        self.cap = model.params.max_spring_torque
+        self.top_ref = max(abs(r) for r in references)
+        self.evals = 0
+        self.prefixes: dict[tuple[float, ...], Plant] = {(): model}
+
+    def run(self, start: Plant, j: int, ons: list[float]) -> tuple[float, Plant]:
         """Cost of periods j.. from ``start`` with on-times ``ons`` (for j, j+1, ...), and the end plant."""
-        nonlocal evals
+        acts, refs = self.acts, self.references
         p = start.clone()
-        cmds = [PwmCommand(acts[j + i], on if acts[j + i] is not Actuator.NONE else 0.0, period, references[j + i])
+        cmds = [PwmCommand(acts[j + i], on if acts[j + i] is not Actuator.NONE else 0.0, self.period, refs[j + i])
                 for i, on in enumerate(ons)]
         reps = p.run_periods(cmds).periods
-        evals += len(cmds)
+        self.evals += len(cmds)
         total = sum(r.tracking_error ** 2 for r in reps)
-        if j + len(ons) == n and acts[-1] is not Actuator.NONE:
-            total += tail(p)
+        if j + len(ons) == self.n and acts[-1] is not Actuator.NONE:
+            total += self.tail(p)
         return total, p
 
-    def tail(end: Plant) -> float:
+    def tail(self, end: Plant) -> float:
         """The terminal cost: one more period under the threshold rule from the horizon's end.
 
         Without it the horizon's last pulse shows its cost but not its benefit,
         and the plan keeps deferring pulses past its end.
         """
-        nonlocal evals
         p = end.clone()
-        u = threshold_on_time(p, references[-1], margin=0.0, period=period, actuator=acts[-1])
+        ref, act, period, limits = self.references[-1], self.acts[-1], self.period, self.limits
+        u = threshold_on_time(p, ref, margin=0.0, period=period, actuator=act)
         u = limits.project(min(u, limits.highest(period)), period)
-        evals += 1
-        rep = p.run_periods([PwmCommand(acts[-1], u, period, references[-1])]).periods[0]
+        self.evals += 1
+        rep = p.run_periods([PwmCommand(act, u, period, ref)]).periods[0]
         return float(rep.tracking_error ** 2)
 
-    top_ref = max(abs(r) for r in references)
-
-    def highest(start: Plant, j: int) -> float:
+    def highest(self, start: Plant, j: int) -> float:
         """Longest on-time worth searching in period j: the limits, and a torque bound.
 
         No pulse may wind the spring past its capacity, and none that winds it
@@ -130,21 +154,22 @@ def solve_horizon(model: Plant, references: list[float], period: float, *,
         the search stops at the on-time (an exact root) that reaches either.
         A pulse that never gets there (an emptied flywheel) may use the limit.
         """
-        if acts[j] is Actuator.NONE:
+        if self.acts[j] is Actuator.NONE:
             return 0.0
-        bound = min(cap, 2.0 * top_ref + 0.1 * cap)
-        reach = threshold_on_time(start, math.copysign(bound, references[j]), margin=0.0, period=period,
-                                  actuator=acts[j])
-        return min(limits.highest(period), reach)
+        bound = min(self.cap, 2.0 * self.top_ref + 0.1 * self.cap)
+        reach = threshold_on_time(start, math.copysign(bound, self.references[j]), margin=0.0, period=self.period,
+                                  actuator=self.acts[j])
+        return min(self.limits.highest(self.period), reach)
 
-    def interior(j: int, start: Plant, rest: list[float]) -> list[tuple[float, float]]:
+    def interior(self, j: int, start: Plant, rest: list[float]) -> list[tuple[float, float]]:
         """(cost, u) of the best pulse in [min_dwell, highest] for period j, and of the highest."""
-        lo, hi = limits.min_dwell, highest(start, j)
+        limits, settings, period = self.limits, self.settings, self.period
+        lo, hi = limits.min_dwell, self.highest(start, j)
         if hi <= 0.0 or hi < lo:
             return []
 
         def cost(u: float) -> float:
-            return run(start, j, [u, *rest])[0]
+            return self.run(start, j, [u, *rest])[0]
 
         out = [(cost(hi), hi)]
         if hi - lo <= settings.xatol:
@@ -152,7 +177,7 @@ def solve_horizon(model: Plant, references: list[float], period: float, *,
         # The minimum lies near the on-time that just reaches the reference (an
         # exact root, cheap): search around it first, the whole interval only if
         # the minimum sits on that bracket's edge.
-        reach = threshold_on_time(start, references[j], margin=0.0, period=period, actuator=acts[j])
+        reach = threshold_on_time(start, self.references[j], margin=0.0, period=period, actuator=self.acts[j])
         a, b = max(lo, 0.5 * reach, 0.0), min(hi, 2.0 * max(reach, lo) + lo)
         brackets = [(a, b), (max(lo, 0.0), hi)] if lo <= a < b <= hi and (a, b) != (lo, hi) else [(max(lo, 0.0), hi)]
         for a, b in brackets:
@@ -165,21 +190,22 @@ def solve_horizon(model: Plant, references: list[float], period: float, *,
                 break
         return out
 
-    def descend(plan: list[float], first: int) -> tuple[float, list[float]]:
+    def descend(self, plan: list[float], first: int) -> tuple[float, list[float]]:
         """Coordinate descent over periods first.. (settings.passes sweeps); (cost from first, plan)."""
+        run, n = self.run, self.n
         plan = list(plan)
-        starts: list[Plant] = [prefix_at(first, plan)]
+        starts: list[Plant] = [self.prefix_at(first, plan)]
         for i in range(first, n - 1):
             starts.append(run(starts[-1], i, [plan[i]])[1])
         best = run(starts[0], first, plan[first:])[0]
-        for _ in range(settings.passes):
+        for _ in range(self.settings.passes):
             for j in range(first, n):
-                if acts[j] is Actuator.NONE:
+                if self.acts[j] is Actuator.NONE:
                     continue
                 start = starts[j - first]
                 head = run(starts[0], first, plan[first:j])[0] if j > first else 0.0
                 rest = plan[j + 1:]
-                cands = [(run(start, j, [0.0, *rest])[0], 0.0), *interior(j, start, rest)]
+                cands = [(run(start, j, [0.0, *rest])[0], 0.0), *self.interior(j, start, rest)]
                 c, u = min(cands)
                 if head + c < best:
                     plan[j], best = u, head + c
@@ -187,39 +213,42 @@ def solve_horizon(model: Plant, references: list[float], period: float, *,
                         starts[i + 1 - first] = run(starts[i - first], i, [plan[i]])[1]
         return best, plan
 
-    prefixes: dict[tuple[float, ...], Plant] = {(): model}
-
-    def prefix_at(j: int, plan: list[float]) -> Plant:
+    def prefix_at(self, j: int, plan: list[float]) -> Plant:
         key = tuple(plan[:j])
-        if key not in prefixes:
-            prefixes[key] = run(prefix_at(j - 1, plan), j - 1, [plan[j - 1]])[1]
-        return prefixes[key]
+        if key not in self.prefixes:
+            self.prefixes[key] = self.run(self.prefix_at(j - 1, plan), j - 1, [plan[j - 1]])[1]
+        return self.prefixes[key]
 
-    # Start: the warm plan, else the threshold rule period by period.
-    plan: list[float] = []
-    for j in range(n):
-        start = prefix_at(j, plan)
-        if acts[j] is Actuator.NONE:
-            u = 0.0
-        elif warm is not None and j < len(warm):
-            u = warm[j]
-        else:
-            u = threshold_on_time(start, references[j], margin=0.0, period=period, actuator=acts[j])
-        plan.append(limits.project(min(u, highest(start, j)), period) if acts[j] is not Actuator.NONE else 0.0)
-
-    # Pulse now or wait? The two branches of the first period, each with the
-    # rest re-optimised: coordinate descent alone gets stuck between them.
-    branches: list[tuple[float, list[float]]] = []
-    if acts[0] is Actuator.NONE:
-        branches.append(descend(plan, 0))
-    else:
-        pulses = interior(0, model, plan[1:])
-        for u0 in [0.0] + ([min(pulses)[1]] if pulses else []):
-            trial = [u0, *plan[1:]]
-            if n > 1:
-                rest_cost, trial = descend(trial, 1)
-                branches.append((run(model, 0, [u0])[0] + rest_cost, trial))
+    def start_plan(self, warm: list[float] | None) -> list[float]:
+        """The warm plan, else the threshold rule period by period, within the limits."""
+        plan: list[float] = []
+        for j in range(self.n):
+            start = self.prefix_at(j, plan)
+            if self.acts[j] is Actuator.NONE:
+                u = 0.0
+            elif warm is not None and j < len(warm):
+                u = warm[j]
             else:
-                branches.append((run(model, 0, trial)[0], trial))
-    best, plan = min(branches)
-    return Plan(plan, acts, list(references), period, best, time.perf_counter() - t_start, evals)
+                u = threshold_on_time(start, self.references[j], margin=0.0, period=self.period,
+                                      actuator=self.acts[j])
+            plan.append(self.limits.project(min(u, self.highest(start, j)), self.period)
+                        if self.acts[j] is not Actuator.NONE else 0.0)
+        return plan
+
+    def solve(self, warm: list[float] | None) -> tuple[float, list[float]]:
+        """Pulse now or wait? The two branches of the first period, each with the rest re-optimised:
+        coordinate descent alone gets stuck between them."""
+        plan = self.start_plan(warm)
+        branches: list[tuple[float, list[float]]] = []
+        if self.acts[0] is Actuator.NONE:
+            branches.append(self.descend(plan, 0))
+        else:
+            pulses = self.interior(0, self.model, plan[1:])
+            for u0 in [0.0] + ([min(pulses)[1]] if pulses else []):
+                trial = [u0, *plan[1:]]
+                if self.n > 1:
+                    rest_cost, trial = self.descend(trial, 1)
+                    branches.append((self.run(self.model, 0, [u0])[0] + rest_cost, trial))
+                else:
+                    branches.append((self.run(self.model, 0, trial)[0], trial))
+        return min(branches)

@@ -21,16 +21,17 @@ from __future__ import annotations
 
 import enum
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TypeVar
+from typing import Any, NamedTuple
 
 from .commands import PwmCommand
 from .control import optimal_on_time, threshold_on_time
 from .modes import W3, Actuator
+from .params import FieldSpec, settings_from
 from .plant import Plant
-from .predictive import Plan, PredictiveSettings, actuator_for, solve_horizon
-from .switching import ActuatorLimits, AdaptivePeriod
+from .predictive import PREDICTIVE_FIELDS, Plan, PredictiveSettings, actuator_for, solve_horizon
+from .switching import LIMIT_FIELDS, PERIOD_FIELDS, ActuatorLimits, AdaptivePeriod
 
 Reference = Callable[[float], float]
 
@@ -47,16 +48,23 @@ class PeriodMode(enum.Enum):
     ADAPTIVE = "adaptive"
 
 
-E = TypeVar("E", bound=enum.Enum)
+# The controller's own settings (the limits', period's and search's tables come on top).
+CONTROLLER_FIELDS: tuple[FieldSpec, ...] = (
+    FieldSpec("strategy", "", "on-time rule", kind=str, choices=tuple(m.value for m in Strategy), default="threshold"),
+    FieldSpec("period_mode", "", "PWM period: fixed (pwm_period), adaptive, or auto (adaptive for the strategies "
+              "that adapt it)", kind=str, choices=tuple(m.value for m in PeriodMode), default="auto", read_only=True),
+    FieldSpec("threshold_margin", "-", "threshold rule: switch off at (1 + margin) * |T|", low=0.0, high=1.0,
+              default=0.01),
+)
 
 
-def parse_enum(kind: type[E], field_name: str, value: str) -> E:
-    """The member of ``kind`` with this value, or a ValueError naming the field and the choices."""
-    try:
-        return kind(value)
-    except ValueError:
-        allowed = ", ".join(str(m.value) for m in kind)
-        raise ValueError(f"{field_name} = {value!r} is not allowed: one of {allowed}") from None
+class Capabilities(NamedTuple):
+    """What a strategy reads and how the controller serves it: one row of :data:`CAPABILITIES`."""
+
+    looks_ahead: bool     # aims at the previewed reference over its horizon (else the present value)
+    adapts_period: bool   # period_mode 'auto' adapts the period for it
+    multi_period: bool    # plans PredictiveSettings.horizon periods (else one)
+    decide: Callable[[PwmController, Plant, Reference, float], PwmCommand]  # (ctrl, model, reference, period)
 
 
 @dataclass
@@ -68,11 +76,31 @@ class ControllerSettings:
     adaptive: AdaptivePeriod = field(default_factory=AdaptivePeriod)
     predictive: PredictiveSettings = field(default_factory=PredictiveSettings)
 
+    @classmethod
+    def from_parameters(cls, values: Mapping[str, Any]) -> ControllerSettings:
+        """From parameters keyed by name (CONTROLLER, LIMIT, PERIOD and PREDICTIVE_FIELDS); missing: defaults."""
+        own = settings_from(CONTROLLER_FIELDS, values)
+        return cls(strategy=Strategy(own["strategy"]), period_mode=PeriodMode(own["period_mode"]),
+                   threshold_margin=own["threshold_margin"],
+                   limits=ActuatorLimits(**settings_from(LIMIT_FIELDS, values)),
+                   adaptive=AdaptivePeriod(**settings_from(PERIOD_FIELDS, values)),
+                   predictive=PredictiveSettings(**settings_from(PREDICTIVE_FIELDS, values)))
+
+    @property
+    def capabilities(self) -> Capabilities:
+        return CAPABILITIES[self.strategy]
+
     @property
     def adapts(self) -> bool:
         if self.period_mode is PeriodMode.AUTO:
-            return self.strategy is Strategy.PREDICTIVE
+            return self.capabilities.adapts_period
         return self.period_mode is PeriodMode.ADAPTIVE
+
+    @property
+    def reference_horizon(self) -> float:
+        """How far ahead of the next boundary a decision reads the reference [s]."""
+        periods = self.predictive.horizon if self.capabilities.multi_period else 1
+        return self.adaptive.max_period * periods
 
 
 def mean_reference(reference: Reference, a: float, b: float) -> float:
@@ -105,31 +133,50 @@ class PwmController:
     def decide(self, model: Plant, reference: Reference, fixed_period: float) -> PwmCommand:
         """The command for the period starting where ``model`` stands."""
         t0 = time.perf_counter()
-        s = self.settings
-        now_ref = reference(0.0)
-        period = self.choose_period(model, now_ref, fixed_period)
-        if s.strategy is Strategy.PREDICTIVE:
-            refs = [mean_reference(reference, j * period, (j + 1) * period) for j in range(s.predictive.horizon)]
-            warm = None
-            if self.plan is not None and self.plan.period == period and len(self.plan.on_times) > 1:
-                warm = [*self.plan.on_times[1:], self.plan.on_times[-1]]
-                warm = [w if actuator_for(r) is not Actuator.NONE else 0.0 for w, r in zip(warm, refs, strict=True)]
-            self.plan = solve_horizon(model, refs, period, limits=s.limits, settings=s.predictive, warm=warm)
-            cmd = self.plan.command(0)
-        else:
-            cmd = self._single(model, now_ref, period)
+        period = self.choose_period(model, reference(0.0), fixed_period)
+        cmd = self.settings.capabilities.decide(self, model, reference, period)
         self.last_solve_time = time.perf_counter() - t0
         self.worst_solve_time = max(self.worst_solve_time, self.last_solve_time)
         return cmd
 
-    def _single(self, model: Plant, ref: float, period: float) -> PwmCommand:
-        s = self.settings
-        actuator = actuator_for(ref)
-        if actuator is Actuator.NONE:
-            return PwmCommand(Actuator.NONE, 0.0, period, 0.0)
-        if s.strategy is Strategy.OPTIMAL:
-            on, _ = optimal_on_time(model, ref, period=period, actuator=actuator, grid=24,
-                                    max_on_time=s.limits.highest(period))
-        else:
-            on = threshold_on_time(model, ref, margin=s.threshold_margin, period=period, actuator=actuator)
-        return PwmCommand(actuator, s.limits.project(on, period), period, ref)
+
+def _one_period(ctrl: PwmController, model: Plant, reference: Reference, period: float,
+                rule: Callable[[Plant, float, float, Actuator], float]) -> PwmCommand:
+    """A one-period rule aimed at the reference's present value, within the actuator limits."""
+    ref = reference(0.0)
+    actuator = actuator_for(ref)
+    if actuator is Actuator.NONE:
+        return PwmCommand(Actuator.NONE, 0.0, period, 0.0)
+    on = rule(model, ref, period, actuator)
+    return PwmCommand(actuator, ctrl.settings.limits.project(on, period), period, ref)
+
+
+def _threshold(ctrl: PwmController, model: Plant, reference: Reference, period: float) -> PwmCommand:
+    margin = ctrl.settings.threshold_margin
+    return _one_period(ctrl, model, reference, period,
+                       lambda m, ref, p, a: threshold_on_time(m, ref, margin=margin, period=p, actuator=a))
+
+
+def _optimal(ctrl: PwmController, model: Plant, reference: Reference, period: float) -> PwmCommand:
+    top = ctrl.settings.limits.highest(period)
+    return _one_period(ctrl, model, reference, period, lambda m, ref, p, a: optimal_on_time(
+        m, ref, period=p, actuator=a, grid=24, max_on_time=top)[0])
+
+
+def _predictive(ctrl: PwmController, model: Plant, reference: Reference, period: float) -> PwmCommand:
+    s = ctrl.settings
+    refs = [mean_reference(reference, j * period, (j + 1) * period) for j in range(s.predictive.horizon)]
+    warm = None
+    if ctrl.plan is not None and ctrl.plan.period == period and len(ctrl.plan.on_times) > 1:
+        warm = [*ctrl.plan.on_times[1:], ctrl.plan.on_times[-1]]
+        warm = [w if actuator_for(r) is not Actuator.NONE else 0.0 for w, r in zip(warm, refs, strict=True)]
+    ctrl.plan = solve_horizon(model, refs, period, limits=s.limits, settings=s.predictive, warm=warm)
+    return ctrl.plan.command(0)
+
+
+# The strategies: a new one adds its enum member, its module and its row here.
+CAPABILITIES: dict[Strategy, Capabilities] = {
+    Strategy.THRESHOLD: Capabilities(looks_ahead=False, adapts_period=False, multi_period=False, decide=_threshold),
+    Strategy.OPTIMAL: Capabilities(looks_ahead=False, adapts_period=False, multi_period=False, decide=_optimal),
+    Strategy.PREDICTIVE: Capabilities(looks_ahead=True, adapts_period=True, multi_period=True, decide=_predictive),
+}

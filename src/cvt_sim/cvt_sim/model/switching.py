@@ -22,18 +22,41 @@ from dataclasses import dataclass
 
 from .params import FieldSpec
 
+# The limits and the adaptive period as settings (the controller's parameters), each with its range.
+LIMIT_FIELDS: tuple[FieldSpec, ...] = (
+    FieldSpec("min_dwell", "s", "shortest clutch or brake on and off interval; 0 = the paper's ideal switch",
+              low=0.0, high=1.0, default=0.0, read_only=True),
+    FieldSpec("max_duty", "-", "longest on-time, fraction of the period", low=0.0, high=1.0, low_inclusive=False,
+              default=1.0, read_only=True),
+)
+PERIOD_FIELDS: tuple[FieldSpec, ...] = (
+    FieldSpec("min_pwm_period", "s", "adaptive period: shortest, >= period_step and >= the plant's sample "
+              "interval", low=1e-6, high=10.0, default=0.01, read_only=True, attr="min_period"),
+    FieldSpec("max_pwm_period", "s", "adaptive period: longest, >= min_pwm_period", low=1e-6, high=10.0,
+              default=0.05, read_only=True, attr="max_period"),
+    FieldSpec("period_step", "s", "adaptive period: whole multiples of this (the plant's sample interval)",
+              low=1e-6, high=1.0, default=0.001, read_only=True, attr="step"),
+    FieldSpec("ripple_fraction", "-", "adaptive period: aimed droop of the torque per period, fraction of |T|",
+              low=0.0, high=1.0, low_inclusive=False, default=0.05, read_only=True),
+    FieldSpec("floor_torque", "N*m", "adaptive period: the least torque the droop is taken of", low=0.0,
+              low_inclusive=False, default=100.0, read_only=True),
+)
+
+
+def _checked(record: object, table: tuple[FieldSpec, ...]) -> None:
+    for spec in table:
+        spec.check(getattr(record, spec.attr or spec.name))
+
 
 @dataclass(frozen=True)
 class ActuatorLimits:
-    """Switching limits of the clutch and brake (SI units)."""
+    """Switching limits of the clutch and brake (SI units); ranges: :data:`LIMIT_FIELDS`."""
 
     min_dwell: float = 0.0   # shortest on and off interval [s] (0: the paper's ideal switch)
     max_duty: float = 1.0    # longest on-time as a fraction of the period [-]
 
     def __post_init__(self) -> None:
-        FieldSpec("min_dwell", "s", "shortest on and off interval", low=0.0, high=1.0).check(self.min_dwell)
-        FieldSpec("max_duty", "-", "longest on-time per period", low=0.0, high=1.0,
-                  low_inclusive=False).check(self.max_duty)
+        _checked(self, LIMIT_FIELDS)
 
     def highest(self, period: float) -> float:
         """The longest allowed on-time in a period [s]."""
@@ -62,7 +85,7 @@ class ActuatorLimits:
 
 @dataclass(frozen=True)
 class AdaptivePeriod:
-    """Period from output speed and torque (see the module text); SI units."""
+    """Period from output speed and torque (see the module text); SI units; ranges: :data:`PERIOD_FIELDS`."""
 
     min_period: float = 0.01
     max_period: float = 0.05
@@ -71,16 +94,14 @@ class AdaptivePeriod:
     floor_torque: float = 100.0
 
     def __post_init__(self) -> None:
-        # Names as the controller's parameters; the lower bounds follow the fields before.
-        FieldSpec("period_step", "s", "adaptive period step", low=1e-6, high=1.0).check(self.step)
-        FieldSpec("min_pwm_period", "s", "shortest adaptive period, >= period_step", low=self.step,
-                  high=10.0).check(self.min_period)
-        FieldSpec("max_pwm_period", "s", "longest adaptive period, >= min_pwm_period", low=self.min_period,
-                  high=10.0).check(self.max_period)
-        FieldSpec("ripple_fraction", "-", "aimed torque droop per period", low=0.0, high=1.0,
-                  low_inclusive=False).check(self.ripple_fraction)
-        FieldSpec("floor_torque", "N*m", "least torque the droop is taken of", low=0.0,
-                  low_inclusive=False).check(self.floor_torque)
+        _checked(self, PERIOD_FIELDS)
+        # And each bound against the one before (names as the controller's parameters).
+        if self.min_period < self.step:
+            raise ValueError(f"min_pwm_period = {self.min_period!r} is out of range: allowed [period_step = "
+                             f"{self.step!r}, 10.0] [s]")
+        if self.max_period < self.min_period:
+            raise ValueError(f"max_pwm_period = {self.max_period!r} is out of range: allowed [min_pwm_period = "
+                             f"{self.min_period!r}, 10.0] [s]")
 
     def period(self, output_speed: float, torque: float, spring_rate: float, *, floor: float = 0.0) -> float:
         """The PWM period [s] for output speed [rad/s] and reference torque [N*m].

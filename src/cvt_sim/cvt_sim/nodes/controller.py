@@ -40,7 +40,6 @@ import time
 from typing import Any
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
@@ -52,10 +51,10 @@ from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
 from ..model import Plant, PwmCommand
 from ..model.params import FIELDS
-from ..model.predictive import PredictiveSettings
+from ..model.predictive import PREDICTIVE_FIELDS
 from ..model.preview import Preview
-from ..model.strategy import ControllerSettings, PeriodMode, PwmController, Reference, Strategy, parse_enum
-from ..model.switching import ActuatorLimits, AdaptivePeriod
+from ..model.strategy import CONTROLLER_FIELDS, ControllerSettings, PwmController, Reference, Strategy
+from ..model.switching import LIMIT_FIELDS, PERIOD_FIELDS
 from ..wire.convert import StateSample, Wire, stamp_ns, state_sample
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, ros_time, run_node
 from .qos import COMMAND_QOS, LATEST_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
@@ -66,32 +65,16 @@ PREVIEW_KEEP = 2.0  # [s] of points kept from earlier previews
 # setpoint node started before the plant may take a few seconds to discover its /clock.
 PREVIEW_WAIT = 5.0
 
-STRATEGIES = tuple(str(m.value) for m in Strategy)
-PERIOD_MODES = tuple(str(m.value) for m in PeriodMode)
-# Switching and search settings: name -> (default, description); all read-only.
-TUNING: dict[str, tuple[Any, str]] = {
-    "period_mode": ("auto", f"PWM period: one of {', '.join(PERIOD_MODES)} (auto: adaptive for predictive)"),
-    "min_pwm_period": (0.01, "adaptive period: shortest [s], >= period_step and >= the plant's sample interval"),
-    "max_pwm_period": (0.05, "adaptive period: longest [s], <= 10"),
-    "period_step": (0.001, "adaptive period: whole multiples of this [s] (the plant's sample interval)"),
-    "ripple_fraction": (0.05, "adaptive period: aimed droop of the torque per period, fraction of |T|, (0, 1]"),
-    "min_dwell": (0.0, "shortest clutch or brake on and off interval [s], [0, 1]; 0 = the paper's ideal switch"),
-    "max_duty": (1.0, "longest on-time, fraction of the period, (0, 1]"),
-    "horizon": (2, "predictive: periods optimised together, [1, 20]"),
-}
+# Every setting of the controller, each row with its range (the model's come on top).
+SETTINGS = (*CONTROLLER_FIELDS, *LIMIT_FIELDS, *PERIOD_FIELDS, *PREDICTIVE_FIELDS)
 
 
 class ControllerNode(CvtNode):
     def __init__(self) -> None:
         super().__init__("controller")
         self.params = self.declare_model()
-        self.declare_parameter("strategy", "threshold", ParameterDescriptor(
-            description=f"on-time rule: one of {', '.join(STRATEGIES)}"))
-        self.declare_parameter("threshold_margin", 0.01, ParameterDescriptor(
-            description="threshold rule: switch off at (1 + margin) * |T| [-], in [0, 1]"))
-        for name, (default, text) in TUNING.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=text, read_only=True))
-        self.ctrl = PwmController(self._settings())
+        # A bad value stops the node naming the field and its range.
+        self.ctrl = PwmController(ControllerSettings.from_parameters(self.declare_settings(SETTINGS)))
         self.model = Plant(self.params)
         self.preview: Preview | None = None  # merged: the newest and up to PREVIEW_KEEP before it
         self.preview_length = 0.0  # the newest preview's span [s]
@@ -137,38 +120,19 @@ class ControllerNode(CvtNode):
                   else f"period {self.params.pwm_period:g} s")
         self.get_logger().info(f"controller: {s.strategy.value} strategy, {period}, min dwell {s.limits.min_dwell:g} s")
 
-    def _settings(self) -> ControllerSettings:
-        """The core's settings from the parameters; a bad value exits naming the field and range."""
-        g = lambda n: self.get_parameter(n).value
-        return ControllerSettings(
-            strategy=parse_enum(Strategy, "strategy", str(g("strategy"))),
-            period_mode=parse_enum(PeriodMode, "period_mode", str(g("period_mode"))),
-            threshold_margin=float(g("threshold_margin")),
-            limits=ActuatorLimits(min_dwell=float(g("min_dwell")), max_duty=float(g("max_duty"))),
-            adaptive=AdaptivePeriod(min_period=float(g("min_pwm_period")), max_period=float(g("max_pwm_period")),
-                                    step=float(g("period_step")), ripple_fraction=float(g("ripple_fraction"))),
-            predictive=PredictiveSettings(horizon=g("horizon")))
-
     def on_set_parameters(self, params: list[Parameter]) -> Any:
-        for p in params:
-            if p.name == "strategy":
-                try:
-                    parse_enum(Strategy, "strategy", str(p.value))
-                except ValueError as exc:
-                    return refused(str(exc))
-            if p.name == "threshold_margin" and not (isinstance(p.value, float) and 0.0 <= p.value <= 1.0):
-                return refused(f"threshold_margin = {p.value!r} is out of range: allowed [0, 1]")
+        """strategy and threshold_margin may change while running; the rest is read-only (rclpy refuses it)."""
         try:
+            mine = checked_changes(SETTINGS, params)
             model = checked_changes(FIELDS, params)
             new = self.params.replace(**model) if model else self.params
         except ValueError as exc:
             return refused(str(exc))
-        for p in params:
-            if p.name == "strategy":
-                self.ctrl.settings.strategy = Strategy(str(p.value))
-                self.ctrl.reset()
-            elif p.name == "threshold_margin":
-                self.ctrl.settings.threshold_margin = float(p.value)
+        if "strategy" in mine:
+            self.ctrl.settings.strategy = Strategy(mine["strategy"])
+            self.ctrl.reset()
+        if "threshold_margin" in mine:
+            self.ctrl.settings.threshold_margin = mine["threshold_margin"]
         if new != self.params:
             self.params = new
             self.model = Plant(new)
@@ -202,21 +166,20 @@ class ControllerNode(CvtNode):
         if self.waiting is not None:
             self.resume()
 
-    def reference(self, t_now: float, t_next: float, horizon: float) -> Reference:
-        """The reference from the next boundary (simulated time t_next [s]) on.
+    def reference(self, t_now: float, t_next: float, horizon: float) -> tuple[Reference, str]:
+        """The reference from the next boundary (simulated time t_next [s]) on, and where it came from.
 
-        ``predictive``: the preview where it covers t_next (its last value held
-        beyond its end).
-        The paper's rules, and predictive without a preview: the setpoint held
-        at its value now (t_now, the sample's time), read from the preview
-        where it covers that instant (in lockstep the setpoint topic may lag
-        simulated time), else the last setpoint received.
+        A strategy that looks ahead: the preview where it covers t_next (its last
+        value held beyond its end): "horizon" where it covers the whole horizon,
+        else "ahead". The paper's rules, and a look-ahead without a preview: the
+        setpoint held at its value now (t_now, the sample's time), read from the
+        preview where it covers that instant ("now"; in lockstep the setpoint
+        topic may lag simulated time), else the last setpoint received ("setpoint").
         """
         held = self.setpoint
         preview, epoch = self.preview, self.epoch
         if preview is None or epoch is None:
-            self.fallbacks += 1
-            return lambda tau: held
+            return (lambda tau: held), "setpoint"
         # The points' times once per answer: a predictive solve reads the reference
         # at many instants.
         times, values = preview.times(epoch), preview.torque
@@ -225,16 +188,14 @@ class ControllerNode(CvtNode):
         def at(t: float) -> float:
             return float(np.interp(t, times, values))  # linear, the end values held beyond
 
-        if self.ctrl.settings.strategy is Strategy.PREDICTIVE and t0 <= t_next + 1e-9 <= t_end + 2e-9:
-            # Past its last point the preview's last value holds (a setpoint node
-            # behind simulated time); the count says how often it covered the horizon.
-            self.previewed += t_next + horizon <= t_end + 1e-9
-            return lambda tau: at(t_next + tau)
+        if self.ctrl.settings.capabilities.looks_ahead and t0 <= t_next + 1e-9 <= t_end + 2e-9:
+            # Past its last point the preview's last value holds (a setpoint node behind simulated time).
+            kind = "horizon" if t_next + horizon <= t_end + 1e-9 else "ahead"
+            return (lambda tau: at(t_next + tau)), kind
         if t0 <= t_now + 1e-9 <= t_end + 2e-9:
             now = at(t_now)
-            return lambda tau: now
-        self.fallbacks += 1
-        return lambda tau: held
+            return (lambda tau: now), "now"
+        return (lambda tau: held), "setpoint"
 
     def preview_behind(self, t_now: float, t_next: float, horizon: float) -> bool:
         """Does the newest preview stop short of this answer's reference, where a later one would not?
@@ -252,7 +213,7 @@ class ControllerNode(CvtNode):
             # first sample publishes both then). Not waiting because no preview publisher
             # was discovered yet made a loaded machine's run start from a setpoint of 0.
             return not self.setpoint_received or self.count_publishers("/cvt/torque_preview") > 0
-        need = t_next + horizon if self.ctrl.settings.strategy is Strategy.PREDICTIVE else t_now
+        need = t_next + horizon if self.ctrl.settings.capabilities.looks_ahead else t_now
         _, t_end = self.preview.span(self.epoch)
         return t_end + 1e-9 < need and self.preview_length >= need - t_now
 
@@ -296,9 +257,7 @@ class ControllerNode(CvtNode):
 
     def _times(self, msg: StateSample) -> tuple[float, float, float]:
         """(sample time, next boundary, reference horizon) [s] of an answer to ``msg``."""
-        s = self.ctrl.settings
-        horizon = s.adaptive.max_period * (s.predictive.horizon if s.strategy is Strategy.PREDICTIVE else 1)
-        return msg.time, msg.period_start + self.current.period, horizon
+        return msg.time, msg.period_start + self.current.period, self.ctrl.settings.reference_horizon
 
     def on_state(self, msg: StateSample) -> None:
         if self.waiting is not None:
@@ -341,7 +300,10 @@ class ControllerNode(CvtNode):
         model.advance_to(model.period_end)
         self.sent_for = k
         s = self.ctrl.settings
-        cmd = self.ctrl.decide(model, self.reference(t_now, t_next, horizon), self.params.pwm_period)
+        reference, source = self.reference(t_now, t_next, horizon)
+        self.previewed += source == "horizon"  # a preview covered the whole horizon
+        self.fallbacks += source == "setpoint"
+        cmd = self.ctrl.decide(model, reference, self.params.pwm_period)
         self.solves += 1
         # Real time: a command must be ready before its boundary (lockstep waits for
         # it), so the adaptive period stays above 2.5 times the slowest recent solve,

@@ -147,6 +147,7 @@ class SetpointNode(CvtNode):
         self.pub = self.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
         self.t0: float | None = None
         self.last_tick_ns: int | None = None  # the clock at the last publish [ns]
+        self.last_seen_ns = -1  # the clock at the last look of tick_if_still [ns]
         if bool(g("start_with_plant")):
             # Profile time 0 is the plant's time 0, from its latched parameters (its epoch):
             # a late joiner gets them, where the first samples may have passed it by. A
@@ -174,8 +175,16 @@ class SetpointNode(CvtNode):
             self.tick()  # at once: the controller has the profile before the plant's first sample
 
     def tick_if_still(self) -> None:
-        if self.last_tick_ns is not None and self.get_clock().now().nanoseconds == self.last_tick_ns:
+        """Publish again when the clock has not moved since the last look (0.1 s of steady time ago).
+
+        Wherever it stands: a lockstep plant that published period 0 and waits
+        for the controller leaves it short of this node's next tick, and the
+        controller may have missed the first values (its readers not matched yet).
+        """
+        now = self.get_clock().now().nanoseconds
+        if self.last_tick_ns is not None and now == self.last_seen_ns:
             self.tick()
+        self.last_seen_ns = now
 
     def tick(self) -> None:
         if self.t0 is None:
