@@ -82,6 +82,12 @@ def test_the_rest_of_a_period_from_where_the_plant_stands() -> None:
     assert plant.time > 0.06
     rest = run_period(plant, SAMPLE_NS)
     assert rest.times_ns[0] == 61_000_000
+    # No sample left in the period (a coarse grid): an empty run, its report whole.
+    plant = Plant()
+    plant.apply_at_boundary(cmd)
+    plant.advance_to(0.041)
+    rest = run_period(plant, 20_000_000)
+    assert len(rest) == 0 and rest.samples.work is not None and rest.report.duration == 0.05
 
 
 def test_grid_times() -> None:

@@ -32,9 +32,9 @@ class Samples:
     work: FloatArray | None = None
 
     @staticmethod
-    def empty() -> Samples:
+    def empty(work: bool = False) -> Samples:
         z = np.zeros(0)
-        return Samples(z, np.zeros((0, N_STATE)), z, np.zeros(0, dtype=int), z, z)
+        return Samples(z, np.zeros((0, N_STATE)), z, np.zeros(0, dtype=int), z, z, np.zeros((0, 3)) if work else None)
 
     @staticmethod
     def concat(parts: list[Samples]) -> Samples:
@@ -97,7 +97,7 @@ class SampleSink:
     def samples(self, damping_rate: float) -> Samples:
         n = self.n
         if n == 0:
-            return Samples.empty()
+            return Samples.empty(work=self.work is not None)
         v = self.rows[:, :n]
         # Views of the one buffer; state is its transposed (column-major) view.
         return Samples(time=self.times[:n], state=v[:N_STATE].T, omega2=v[ROW_W2], mode=self.modes[:n],
