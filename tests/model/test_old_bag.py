@@ -9,9 +9,9 @@ import pytest
 
 pytest.importorskip("rosbags")
 
-from cvt_sim.bag.analyze import analyze  # noqa: E402
-from cvt_sim.bag.resimulate import resimulate  # noqa: E402
-from cvt_sim.bag.run import load_run  # noqa: E402
+from cvt_sim.bag.analyze import analyze
+from cvt_sim.bag.resimulate import resimulate
+from cvt_sim.bag.run import load_run
 
 OLD = Path(__file__).resolve().parents[1] / "fixtures" / "bag_2026_12_14"
 
