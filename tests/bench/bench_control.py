@@ -326,7 +326,10 @@ def main() -> int:
     args = ap.parse_args()
     import rclpy
     from ament_index_python.packages import get_package_share_directory
+    from calibrate import calibration, describe
 
+    cal = calibration()
+    print(describe(cal), flush=True)
     env = private_ros_env()
     share = Path(get_package_share_directory("cvt_sim"))
     logs = Path(args.log_dir or tempfile.mkdtemp(prefix="bench_control_"))
@@ -336,9 +339,12 @@ def main() -> int:
     rclpy.init()
     rows = []
     try:
+        total, done = len(chosen) * len(strategies), 0
         for sc in chosen:
             for st in strategies:
+                print(f"# [{done + 1}/{total}] {sc.name} {st} ...", flush=True)
                 rows.append(run_one(sc, st, share, env, logs))
+                done += 1
                 print(f"# {sc.name} {st}: RMS {rows[-1]['rms_error_Nm']:.1f} N*m in {rows[-1]['wall_s']:.0f} s wall",
                       flush=True)
     finally:
@@ -353,7 +359,8 @@ def main() -> int:
         if all(s in pred for s in MOVING) and "threshold" in strategies else None
     # Strict JSON: figures that do not apply (n/a) are null, not NaN.
     clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
-    print(json.dumps({"rows": clean, "moving": list(MOVING), "target_met": met, "logs": str(logs)}, allow_nan=False))
+    print(json.dumps({"calibration": cal, "rows": clean, "moving": list(MOVING), "target_met": met, "logs": str(logs)},
+                     allow_nan=False))
     return 0
 
 

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from cvt_sim.model import Actuator, Parameters, Plant, PwmCommand, sample_grid, threshold_on_time
 from cvt_sim.model.paper import table3
@@ -64,6 +65,10 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5, help="runs of the exact model (best is kept)")
     ap.add_argument("--ivp-repeat", type=int, default=2, help="runs of solve_ivp (best is kept)")
     args = ap.parse_args()
+    from calibrate import calibration, describe
+
+    cal = calibration()
+    print(describe(cal), flush=True)
 
     params = Parameters(input_torque=T_IN, load_torque=T_OUT)
     cmds = schedule(params)
@@ -111,6 +116,7 @@ def main() -> int:
         "rel_err_vs_expm_ivp": err_ivp,
         "optimization_ii_grid_s": t_grid,
         "targets": {"realtime_factor": 1000.0, "speedup_vs_ivp": 50.0, "optimization_ii_grid_s": 0.2},
+        "calibration": cal,
     }
     # "Equal or better accuracy": the exact model's measured error must lie within
     # the tolerance solve_ivp was asked for (rtol 1e-10). Both measured errors are

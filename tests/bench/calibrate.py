@@ -2,9 +2,10 @@
 
 These machines differ up to 7x in speed between sessions, so a figure means
 little without one: a pure Python loop of three million additions (the
-figure the project's notes quote: 0.2 s on a fast session, 0.63-1.45 s on a
-slow one) and the exact model's 60 s run (bench_model's headline). Best of
-three each, on an idle moment of the same run as the figures they calibrate.
+figure the project's notes quote: 0.09-0.2 s on a fast session, 0.63-1.45 s
+on a slow one) and a numpy-heavy model run (60 s simulated of clutch pulses
+against 600 N*m, the flywheel running empty: the sequential path). Best of
+three each, in the same run as the figures they calibrate.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ def python_loop_s(n: int = 3_000_000, repeat: int = 3) -> float:
 
 
 def model_60s_s(repeat: int = 3) -> float:
-    """The exact model: 60 s simulated, 1200 clutch periods, 1 kHz samples (bench_model's run)."""
+    """The exact model: 60 s simulated, 1200 clutch periods, 1 kHz samples, events all the way."""
     from cvt_sim.model import Actuator, Plant, PwmCommand
 
     cmds = [PwmCommand(Actuator.CLUTCH, 4e-4, 0.05, 600.0)] * 1200
@@ -58,4 +59,4 @@ def calibration() -> dict[str, Any]:
 
 def describe(cal: dict[str, Any]) -> str:
     return (f"machine: {cal['cpus']} x {cal['cpu']}; calibration: 3M-iteration Python loop "
-            f"{cal['python_loop_3m_s']:.3f} s, exact model 60 s run {cal['model_60s_s'] * 1e3:.1f} ms")
+            f"{cal['python_loop_3m_s']:.3f} s, a 60 s model run with events {cal['model_60s_s'] * 1e3:.1f} ms")

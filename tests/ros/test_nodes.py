@@ -201,7 +201,7 @@ def test_bad_startup_parameters_fail_clearly(tmp_path: Path) -> None:
     assert r.returncode != 0 and "clock_mode = 'sundial' is not allowed" in (r.stdout + r.stderr)
 
 
-def _predictive_run(nodes: Nodes, name: str) -> tuple[Probe, str]:
+def _predictive_run(nodes: Nodes, name: str) -> tuple[list[Any], list[Any], str]:
     """A moving car (road load) and a sine setpoint with its preview, predictive, lockstep, to 1.5 s."""
     from ament_index_python.packages import get_package_share_directory
 
@@ -219,34 +219,34 @@ def _predictive_run(nodes: Nodes, name: str) -> tuple[Probe, str]:
     assert ok, nodes.log("plant")[-800:] + nodes.log("controller")[-800:]
     codes = nodes.close()
     assert all(c == 0 for c in codes.values()), codes
-    return probe, nodes.log("controller")  # its summary: written as it stopped
+    # Closed now: a reader of /cvt/state left standing would count among the next run's readers.
+    probe.close()
+    return probe.cycles, probe.states, nodes.log("controller")  # its summary: written as it stopped
 
 
 def test_predictive_strategy_in_lockstep_adapts_its_period_and_keeps_its_limits(nodes: Nodes, ros: None) -> None:
     # The predictive controller shortens the period as the output speeds up, and
     # every on-time is 0 or at least the dwell.
-    probe, log = _predictive_run(nodes, "probe_predictive")
-    driven = [c for c in probe.cycles if c.actuator != 0]
+    cycles, states, log = _predictive_run(nodes, "probe_predictive")
+    driven = [c for c in cycles if c.actuator != 0]
     assert driven and all(c.on_time == 0.0 or c.on_time >= 1e-4 - 1e-15 for c in driven)
-    assert min(c.period for c in driven) < 0.05 <= max(c.period for c in probe.cycles) + 1e-12
+    assert min(c.period for c in driven) < 0.05 <= max(c.period for c in cycles) + 1e-12
     assert all(0.01 - 1e-12 <= c.period <= 0.05 + 1e-12 for c in driven)
     # The preview was used, and the spring torque followed the sine within 15 % of its
     # 400 N*m swing (the threshold rule at 20 Hz: about 80 N*m RMS).
     assert "with a preview" in log and " 0 with a preview" not in log, log[-600:]
     late = [c for c in driven if c.period_start > 0.5]
     assert np.mean([c.rms_error for c in late]) < 60.0, [round(c.rms_error) for c in late]
-    assert np.all(np.isfinite([s.spring_torque for s in probe.states]))
-    assert probe.states[-1].vehicle_speed > 0.0 and 0.0 < probe.states[-1].flywheel_state_of_charge < 1.0
+    assert np.all(np.isfinite([s.spring_torque for s in states]))
+    assert states[-1].vehicle_speed > 0.0 and 0.0 < states[-1].flywheel_state_of_charge < 1.0
     # A second run, its previews arriving whenever its scheduling let them, is the
     # same bit for bit: the commands and the references they aimed at.
-    again, _ = _predictive_run(nodes, "probe_predictive_again")
+    again, _, _ = _predictive_run(nodes, "probe_predictive_again")
     row = lambda c: (c.period_index, c.period_start, c.period, c.actuator, c.on_time, c.torque_reference, c.mean_torque)
-    first = [row(c) for c in probe.cycles if c.period_start <= 1.5]
-    second = [row(c) for c in again.cycles if c.period_start <= 1.5]
+    first = [row(c) for c in cycles if c.period_start <= 1.5]
+    second = [row(c) for c in again if c.period_start <= 1.5]
     assert len(first) > 40 and first == second, next(
         (i, a, b) for i, (a, b) in enumerate(zip(first, second, strict=False)) if a != b) if first != second else None
-    probe.close()
-    again.close()
 
 
 @pytest.mark.parametrize("args, text", [

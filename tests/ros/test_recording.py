@@ -87,12 +87,16 @@ def run60(ros: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[
         os.killpg(recorder.pid, signal.SIGINT)
         rec_code = recorder.wait(timeout=30)
         codes = n.close()
-        yield {"bag": tmp / "run60", "states": list(probe.states), "cycles": list(probe.cycles),
-               "published": published(n.log("plant")), "recorder_code": rec_code,
-               "recorder_log": n.log("recorder"), "codes": codes, "tmp": tmp}
+        data = {"bag": tmp / "run60", "states": list(probe.states), "cycles": list(probe.cycles),
+                "published": published(n.log("plant")), "recorder_code": rec_code,
+                "recorder_log": n.log("recorder"), "codes": codes, "tmp": tmp}
     finally:
         n.close()
+        # Gone before the module's other tests: a reader of /cvt/state left standing is
+        # counted by their plants' realtime_min_subscribers and lockstep_min_subscribers, which
+        # then start before the reader they were meant to wait for (a recorder lost period 0).
         probe.close()
+    yield data
 
 
 def test_sigint_leaves_a_complete_bag(run60: dict[str, Any]) -> None:

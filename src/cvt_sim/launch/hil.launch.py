@@ -1,7 +1,7 @@
 """Plant, controller and setpoint with the package's parameter file.
 
-    ros2 launch cvt_sim hil.launch.py [clock_mode:=realtime|lockstep] [strategy:=threshold|optimal]
-                                      [setpoint:=600.0] [publish_rate_hz:=1000.0]
+    ros2 launch cvt_sim hil.launch.py [clock_mode:=realtime|lockstep] [strategy:=threshold|optimal|predictive]
+                                      [setpoint:=600.0] [publish_rate_hz:=1000.0] [with_setpoint:=true]
 """
 
 import os
@@ -20,7 +20,8 @@ def generate_launch_description() -> LaunchDescription:
     use_sim_time = PythonExpression(["'", clock_mode, "' == 'lockstep'"])
     return LaunchDescription([
         DeclareLaunchArgument("clock_mode", default_value="realtime", description="realtime or lockstep"),
-        DeclareLaunchArgument("strategy", default_value="threshold", description="threshold or optimal"),
+        DeclareLaunchArgument("strategy", default_value="threshold",
+                              description="threshold, optimal or predictive (cvt_sim.model.strategy.Strategy)"),
         DeclareLaunchArgument("setpoint", default_value="600.0", description="constant torque setpoint [N*m]"),
         DeclareLaunchArgument("publish_rate_hz", default_value="1000.0", description="plant sample rate [Hz]"),
         DeclareLaunchArgument("with_setpoint", default_value="true", description="start the setpoint node"),

@@ -11,6 +11,7 @@ and one validator per row, at start-up and for runtime changes alike.
 from __future__ import annotations
 
 import difflib
+import gc
 import math
 import signal
 import sys
@@ -191,6 +192,10 @@ def run_node(make: Callable[[], CvtNode], name: str, args: list[str] | None = No
     node: CvtNode | None = None
     try:
         node = make()
+        # Everything built so far lives as long as the node: out of the collector's sight,
+        # a full collection takes microseconds, not the 10-60 ms that stalled real-time
+        # publishing (the GIL is held throughout).
+        gc.freeze()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok() and not stop_requested.is_set() and not node.finished.is_set():

@@ -81,6 +81,7 @@ class RealtimeClock:
         self.published_samples = 0
         self.published_cycles = 0
         self.plan_waits = 0              # deadlines reached before their plan was ready
+        self.just_published = threading.Event()  # set by each sample published: the planner's cue
         self.publisher = threading.Thread(target=self._guarded, args=(self._publish_loop,), name="cvt-publish",
                                           daemon=True)
         self.planner = threading.Thread(target=self._guarded, args=(self._plan_loop,), name="cvt-plan",
@@ -171,6 +172,13 @@ class RealtimeClock:
                     self.cond.wait(0.5)
                 if not node.running:
                     return
+            # Compute just after a sample went out, so that the work (a fraction of a
+            # millisecond) falls between deadlines: the publisher needs the GIL to wake,
+            # and a planner preempted while holding it made samples late.
+            if self.plans:
+                self.just_published.clear()
+                self.just_published.wait(self.node.sample_ns * self.stride / 1e9)
+            with self.cond:
                 gen = self.gen
                 base = (self.plans[-1].end if self.plans else self.base).clone()
                 cmd, trip = self._command_for(base) if base.offset == 0.0 else (None, False)
@@ -295,6 +303,7 @@ class RealtimeClock:
         s.torque.publish(m.spring_torque[i])
         s.state.publish(self.node.wire.finish_state(m.state[i], *live))
         self.published_samples += 1
+        self.just_published.set()
         now = time.monotonic()
         lag = now - deadline
         self.lateness.add(woke, lag)

@@ -24,15 +24,17 @@ from __future__ import annotations
 
 import fnmatch
 import importlib
+import threading
 import time
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..bag.losses import SequenceTracker
-from ..bag.writer import BagWriter
+from ..bag.writer import BagStats, BagWriter
 from ..model.params import FieldSpec
 from .base import CvtNode, RateLimitedLog, run_node
 from .ready import ReadyMarker
@@ -100,6 +102,10 @@ SETTINGS: tuple[FieldSpec, ...] = (
 
 
 class RecorderNode(CvtNode):
+    """Recording subscriptions live on a second node that no executor spins: a thread of
+    its own takes everything queued on each of them in turn (one executor round per
+    message cost four times what taking and writing do)."""
+
     def __init__(self) -> None:
         super().__init__("recorder")
         s = self.declare_settings(SETTINGS)
@@ -109,11 +115,15 @@ class RecorderNode(CvtNode):
         self.bag = BagWriter(Path(s["bag_directory"]) / name, flush_interval=s["flush_interval_s"],
                              compression=s["compression"])
         self.bag.start()
+        self.takers = Node(f"{self.get_name()}_takers", namespace=self.get_namespace(), context=self.context,
+                           use_global_arguments=False)  # a remapped __node renames the recorder alone
         self.subs: dict[str, Any] = {}
         self.types: dict[str, str] = {}
+        self.lock = threading.Lock()  # subs (discovery adds to them) and the bag (both threads at stop)
         self.losses = SequenceTracker()
         self.offered: set[str] = set()  # topics a publisher was seen offering
         self.closed = False
+        self.running = True
         self.log = RateLimitedLog(self)
         self.get_logger().info(f"recording {', '.join(self.patterns)} to {self.bag.directory}")
         for topic, (type_name, latched) in KNOWN_TOPICS.items():
@@ -123,18 +133,22 @@ class RecorderNode(CvtNode):
         self.ready = ReadyMarker(self, self._plant_streams)
         self.discover()
         self.create_timer(s["discovery_interval_s"], self.discover)
-        self.create_timer(0.1, self.flush)  # quiet topics: chunks still close on time
+        self.taker = threading.Thread(target=self._take_loop, name="recorder-take", daemon=True)
+        self.taker.start()
 
     def _plant_streams(self) -> list[Any]:
         """The subscriptions to the plant's sample streams (and /clock where a plant publishes it)."""
         topics = [*PLANT_STREAMS, *(("/clock",) if self.count_publishers("/clock") > 0 else ())]
-        return [self.subs[t] for t in topics if self.subs.get(t) is not None]
+        with self.lock:
+            return [self.subs[t] for t in topics if self.subs.get(t) is not None]
 
     def _wanted(self, topic: str) -> bool:
         return any(fnmatch.fnmatchcase(topic, p) for p in self.patterns)
 
     def discover(self) -> None:
-        for topic, sub in self.subs.items():
+        with self.lock:
+            subs = list(self.subs.items())
+        for topic, sub in subs:
             if sub is not None and topic not in self.offered and sub.get_publisher_count() > 0:
                 self.offered.add(topic)
         for topic, types in self.get_topic_names_and_types():
@@ -152,34 +166,52 @@ class RecorderNode(CvtNode):
             msg_type = get_message(type_name)
         except (AttributeError, ModuleNotFoundError, ValueError) as exc:
             self.get_logger().warning(f"{topic} ({type_name}) not recorded: {exc}")
-            self.subs[topic] = None
+            with self.lock:
+                self.subs[topic] = None
             return
         # Keep-all: samples wait in the reader's queue rather than being dropped, and a
         # keep-all writer (the lockstep plant) is held back when the queue is full.
         qos = QoSProfile(history=HistoryPolicy.KEEP_ALL,
                          reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-        self.types[topic] = type_name
-        self.subs[topic] = self.create_subscription(
-            msg_type, topic, lambda data, info, t=topic: self.on_message(t, data, info), qos, raw=True)
+        sub = self.takers.create_subscription(msg_type, topic, lambda *a: None, qos, raw=True)
+        with self.lock:
+            self.types[topic] = type_name
+            self.subs[topic] = sub
         self.get_logger().info(f"recording {topic} [{type_name}]")
 
-    def on_message(self, topic: str, data: bytes, info: Any) -> None:
-        """One message from the executor, then every one already queued behind it on that topic."""
-        if self.closed or not self._write(topic, data, info):
-            return
-        sub = self.subs[topic]
-        msg_type = sub.msg_type
-        try:
-            with sub.handle:
-                while (got := sub.handle.take_message(msg_type, True)) is not None:
-                    if not self._write(topic, got[0], got[1]):
-                        return
-        finally:
-            self.flush()
+    # -- taking and writing (the taker thread; stop's final pass) ------------------------
+    def _take_loop(self) -> None:
+        while self.running:
+            try:
+                taken = self.take_all()
+            except Exception as exc:  # a failure here must end the recording loudly, not silently
+                self.get_logger().fatal(f"recorder: taking failed: {exc!r}")
+                self.exit_code = 1
+                self.finished.set()
+                return
+            if not taken:
+                time.sleep(0.002)  # nothing queued: a short nap (messages wait in the readers' queues)
+
+    def take_all(self) -> int:
+        """Take and write everything queued on every subscription; how many."""
+        n = 0
+        with self.lock:
+            if self.closed:
+                return 0
+            for topic, sub in list(self.subs.items()):
+                if sub is None:
+                    continue
+                with sub.handle:
+                    while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
+                        if not self._write(topic, got[0], got[1]):
+                            break
+                        n += 1
+            self._flush()
+        return n
 
     def _write(self, topic: str, data: bytes, info: Any) -> bool:
-        """Write one message; False once the topic or the bag is closed."""
+        """Write one message; False once the topic or the bag is closed (lock held)."""
         if topic not in self.bag.stats.topics and not self._register(topic):
             return False
         gid = info.get("publisher_gid")
@@ -202,13 +234,13 @@ class RecorderNode(CvtNode):
             self.bag.add_topic(topic, self.types[topic], [qos_dict(p.qos_profile) for p in pubs])
         except LookupError as exc:
             self.get_logger().warning(f"{topic} not recorded: {exc}")
-            self.destroy_subscription(self.subs[topic])
+            self.takers.destroy_subscription(self.subs[topic])
             self.subs[topic] = None
             return False
         self.offered.add(topic)
         return True
 
-    def flush(self) -> None:
+    def _flush(self) -> None:
         if self.closed:
             return
         try:
@@ -217,15 +249,16 @@ class RecorderNode(CvtNode):
             self.fail(exc)
 
     def fail(self, exc: OSError) -> None:
-        """Out of disk space (or any write error): say so, close what can be closed, exit non-zero."""
+        """Out of disk space (or any write error): say so, close what can be closed, exit non-zero (lock held)."""
         self.get_logger().error(f"writing {self.bag.mcap_path} failed: {exc.strerror or exc} "
                                 f"(errno {exc.errno}); closing what was recorded and stopping")
         self.exit_code = 1
-        self.stop()
+        self.running = False
+        self._finish()
         self.finished.set()
 
     def drain_progress(self) -> int:
-        """Messages written so far: run_node spins until this stops moving before stop()."""
+        """Messages written so far: run_node waits until this stops moving before stop()."""
         return self.bag.stats.message_count
 
     def missing_streams(self) -> list[str]:
@@ -235,9 +268,25 @@ class RecorderNode(CvtNode):
         return [t for t in PLANT_STREAMS if plant_ran and t in self.offered and not counts.get(t, 0)]
 
     def stop(self) -> None:
-        """Finish the bag: summary, metadata with the losses; print the counts."""
-        if self.closed:
+        """The taker stopped, what is still queued taken, then the bag finished; the counts printed."""
+        self.running = False
+        if threading.current_thread() is not self.taker:
+            self.taker.join(timeout=5.0)
+        while self.take_all():
+            pass
+        with self.lock:
+            stats = self._finish()
+        if stats is None:
             return
+        lines = [f"  {t.name}: {t.count}" + (f" ({self.losses.lost(t.name)} lost)" if self.losses.lost(t.name)
+                                              else "") for t in stats.topics.values()]
+        print(f"recorder: {stats.message_count} messages in {self.bag.directory}\n" + "\n".join(lines), flush=True)
+        self.takers.destroy_node()
+
+    def _finish(self) -> BagStats | None:
+        """Finish the bag with the losses in its metadata (lock held); None if it already was."""
+        if self.closed:
+            return None
         self.closed = True
         missing = self.missing_streams()
         custom = {"lost_messages": str(self.losses.total),
@@ -261,9 +310,7 @@ class RecorderNode(CvtNode):
                                     "matched and the plant's other topics arrived")
         if (self.losses.total or missing) and not self.exit_code:
             self.exit_code = EXIT_INCOMPLETE
-        lines = [f"  {t.name}: {t.count}" + (f" ({self.losses.lost(t.name)} lost)" if self.losses.lost(t.name)
-                                              else "") for t in stats.topics.values()]
-        print(f"recorder: {stats.message_count} messages in {self.bag.directory}\n" + "\n".join(lines), flush=True)
+        return stats
 
 
 def main(args: list[str] | None = None) -> None:
