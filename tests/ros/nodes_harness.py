@@ -19,8 +19,10 @@ import pytest
 rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
 from rclpy.node import Node  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
+from cvt_sim.nodes.base import take_queued  # noqa: E402
 from cvt_sim.nodes.qos import COMMAND_QOS, STREAM_QOS  # noqa: E402
 from cvt_sim.nodes.ready import ReadyMarker  # noqa: E402
 from cvt_sim.wire.convert import stamp_ns  # noqa: E402
@@ -98,11 +100,20 @@ class Probe:
         self.node = Node(name)
         self.states: list[Any] = []
         self.cycles: list[Any] = []
-        subs = [self.node.create_subscription(PlantState, "/cvt/state", self.states.append, STREAM_QOS),
+        # The state raw, and everything queued taken at each wake-up: one executor round per
+        # sample fell behind at 1 kHz on one core (the writer's history then moved on without it).
+        self.state_sub = self.node.create_subscription(PlantState, "/cvt/state", self._on_state, STREAM_QOS,
+                                                       raw=True)
+        subs = [self.state_sub,
                 self.node.create_subscription(CycleReport, "/cvt/cycle", self.cycles.append, STREAM_QOS)]
         # A plant waiting for its readers waits for this probe to be matched (spin it meanwhile).
         self.ready = ReadyMarker(self.node, lambda: subs)
         self.setpoint_pub = self.node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
+
+    def _on_state(self, data: bytes) -> None:
+        self.states.append(deserialize_message(data, PlantState))
+        for got, _ in take_queued(self.state_sub):
+            self.states.append(deserialize_message(got, PlantState))
 
     def spin_until(self, cond: Callable[[], bool], timeout: float) -> bool:
         end = time.monotonic() + timeout

@@ -52,10 +52,11 @@ def test_overload_degrade_settles_at_a_rate_it_holds_on_the_same_grid(nodes: Nod
     assert _wait_log(nodes, "overload_policy degrade: publishing every", 30.0), nodes.log("plant")[-2000:]
     assert _wait_log(nodes, "overload over: holding", 60.0), nodes.log("plant")[-3000:]
     got: list[Any] = []
-    from cvt_sim.nodes.qos import STREAM_QOS
+    from cvt_sim.nodes.qos import REALTIME_CONTROL_QOS
     from cvt_sim_interfaces.msg import PlantState
 
-    probe.node.create_subscription(PlantState, "/cvt/state", got.append, STREAM_QOS)
+    # Best effort: a reliable reader this slow would itself hold the writer back.
+    probe.node.create_subscription(PlantState, "/cvt/state", got.append, REALTIME_CONTROL_QOS)
     assert probe.spin_until(lambda: len(got) >= 50, 20.0)
     last = got[-1]
     assert 0 < last.publish_rate < 100000.0 and not last.overloaded, (last.publish_rate, last.overloaded)
@@ -69,8 +70,8 @@ def test_overload_warn_flags_it_and_runs_on(nodes: Nodes, probe: Probe) -> None:
     nodes.start("plant", "-p", RATE)
     assert _wait_log(nodes, "overload: this machine cannot hold", 30.0), nodes.log("plant")[-2000:]
     got: list[Any] = []
-    from cvt_sim.nodes.qos import STREAM_QOS
+    from cvt_sim.nodes.qos import REALTIME_CONTROL_QOS
     from cvt_sim_interfaces.msg import PlantState
 
-    probe.node.create_subscription(PlantState, "/cvt/state", got.append, STREAM_QOS)
+    probe.node.create_subscription(PlantState, "/cvt/state", got.append, REALTIME_CONTROL_QOS)
     assert probe.spin_until(lambda: any(m.overloaded for m in got), 20.0)

@@ -164,10 +164,12 @@ class Monitor:
 
         from cvt_sim_interfaces.msg import CycleReport, PlantState
 
+        from .nodes.base import take_queued
         from .nodes.qos import LOCKSTEP_STREAM_QOS, STREAM_QOS
         from .nodes.ready import ReadyMarker
         from .wire.convert import Wire
 
+        self.take_queued = take_queued
         self.data = Collected()
         self.wire = Wire()
         self.node = Node("cvt_demo_monitor", parameter_overrides=[])
@@ -182,10 +184,8 @@ class Monitor:
 
     def on_state(self, data: bytes, info: Any) -> None:
         self._take(data, info)
-        sub = self.state_sub
-        with sub.handle:
-            while (got := sub.handle.take_message(self.state_type, True)) is not None:
-                self._take(*got)
+        for got in self.take_queued(self.state_sub):
+            self._take(*got)
 
     def _take(self, data: bytes, info: Any) -> None:
         rec = self.wire.state_record(data)

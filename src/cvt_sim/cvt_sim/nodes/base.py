@@ -17,7 +17,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import rclpy
@@ -115,6 +115,17 @@ class CvtNode(Node):
                 hints.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
             raise ValueError(f"unknown parameter {', '.join(hints)} for node {self.get_name()}: "
                              f"see `ros2 param describe` or the README for the declared ones")
+
+
+def take_queued(sub: Any, limit: int = 500) -> Iterator[tuple[bytes, Any]]:
+    """(bytes, info) of what is queued on a raw subscription, at most ``limit`` (then back to the
+    executor: a stream faster than its reader must not keep one callback going for ever)."""
+    with sub.handle:
+        for _ in range(limit):
+            got = sub.handle.take_message(sub.msg_type, True)
+            if got is None:
+                return
+            yield got
 
 
 def checked_changes(table: Iterable[FieldSpec], params: list[Parameter[Any]]) -> dict[str, Any]:

@@ -56,7 +56,7 @@ from ..model.preview import Preview
 from ..model.strategy import CONTROLLER_FIELDS, ControllerSettings, PwmController, Reference, Strategy
 from ..model.switching import LIMIT_FIELDS, PERIOD_FIELDS
 from ..wire.convert import StateSample, Wire, stamp_ns, state_sample
-from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, ros_time, run_node
+from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, ros_time, run_node, take_queued
 from .qos import COMMAND_QOS, LATEST_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
 from .ready import ReadyMarker
 
@@ -246,10 +246,8 @@ class ControllerNode(CvtNode):
     def on_state_data(self, data: bytes) -> None:
         """A serialized state, then every one already queued behind it."""
         self.on_state(self._decoded(data))
-        sub = self.state_sub
-        with sub.handle:
-            while (got := sub.handle.take_message(PlantState, True)) is not None:
-                self.on_state(self._decoded(got[0]))
+        for got, _ in take_queued(self.state_sub):
+            self.on_state(self._decoded(got))
 
     def _decoded(self, data: bytes) -> StateSample:
         rec = self.wire.state_record(data)

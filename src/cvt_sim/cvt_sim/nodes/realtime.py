@@ -82,6 +82,7 @@ class RealtimeClock:
         self.published_cycles = 0
         self.plan_waits = 0              # deadlines reached before their plan was ready
         self.just_published = threading.Event()  # set by each sample published: the planner's cue
+        self.publish_failures = 0        # messages a writer refused (a reader too far behind)
         self.publisher = threading.Thread(target=self._guarded, args=(self._publish_loop,), name="cvt-publish",
                                           daemon=True)
         self.planner = threading.Thread(target=self._guarded, args=(self._plan_loop,), name="cvt-plan",
@@ -140,7 +141,8 @@ class RealtimeClock:
     def summary(self) -> None:
         log = self.node.get_logger()
         log.info(f"published {self.published_samples} samples and {self.published_cycles} period reports "
-                 f"({self.plan_waits} deadlines reached before their period was planned)")
+                 f"({self.plan_waits} deadlines reached before their period was planned, {self.publish_failures} "
+                 "messages refused by a writer)")
         log.info(f"timing: {self.lateness.summary()}; {self.node.counters.overruns} overruns")
 
     def _current_index(self) -> int:
@@ -293,15 +295,15 @@ class RealtimeClock:
         kind, p, i = out
         s = self.node.streams
         if kind == "cycle":
-            s.cycle.publish(p.msgs.cycle)
+            self._send(s.cycle, p.msgs.cycle)
             self.published_cycles += 1
             return
         deadline = self.wall0 + p.times[i] / 1e9
         woke = time.monotonic() - deadline
         m = p.msgs
-        s.joint.publish(m.joint_states[i])
-        s.torque.publish(m.spring_torque[i])
-        s.state.publish(self.node.wire.finish_state(m.state[i], *live))
+        self._send(s.joint, m.joint_states[i])
+        self._send(s.torque, m.spring_torque[i])
+        self._send(s.state, self.node.wire.finish_state(m.state[i], *live))
         self.published_samples += 1
         self.just_published.set()
         now = time.monotonic()
@@ -314,6 +316,16 @@ class RealtimeClock:
         verdict = self.monitor.sample(lag, now, time.process_time)
         if verdict is not None:
             self._judge(verdict)
+
+    def _send(self, pub: Any, data: bytes) -> None:
+        """Publish; a writer that gives up (a reliable reader so far behind that its history is full
+        of unacknowledged samples, after Fast DDS's 100 ms blocking time) costs that sample, not the run."""
+        try:
+            pub.publish(data)
+        except RuntimeError as exc:  # rclpy's RCLError: 'cannot publish data'
+            self.publish_failures += 1
+            self.node.log.warn(f"publish:{pub.topic_name}", f"{pub.topic_name}: a message could not be published "
+                               f"({exc}): a reliable reader is too far behind ({self.publish_failures} so far)")
 
     def _judge(self, v: Verdict) -> None:
         node = self.node

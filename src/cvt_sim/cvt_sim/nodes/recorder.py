@@ -36,7 +36,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ..bag.losses import SequenceTracker
 from ..bag.writer import BagStats, BagWriter
 from ..model.params import FieldSpec
-from .base import CvtNode, RateLimitedLog, run_node
+from .base import CvtNode, RateLimitedLog, run_node, take_queued
 from .ready import ReadyMarker
 
 _NS_MAX = {"sec": 2147483647, "nsec": 4294967295}
@@ -202,11 +202,10 @@ class RecorderNode(CvtNode):
             for topic, sub in list(self.subs.items()):
                 if sub is None:
                     continue
-                with sub.handle:
-                    while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
-                        if not self._write(topic, got[0], got[1]):
-                            break
-                        n += 1
+                for data, info in take_queued(sub, 2000):  # then the next topic, and a flush
+                    if not self._write(topic, data, info):
+                        break
+                    n += 1
             self._flush()
         return n
 
