@@ -1,4 +1,4 @@
-"""ruff on the project and mypy --strict on the ROS-free core (model, bag) run as tests."""
+"""ruff on the project and mypy --strict on the ROS-free core (model, bag, wire, timing) run as tests."""
 
 from __future__ import annotations
 
@@ -6,8 +6,6 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -18,21 +16,21 @@ def _run(*cmd: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
 
 
-@pytest.mark.skipif(shutil.which("ruff") is None, reason="ruff is installed by launch_scripts/setup")
 def test_ruff() -> None:
+    assert shutil.which("ruff"), "ruff is missing: launch_scripts/setup installs it"
     r = _run("ruff", "check", "src", "tests", "launch_scripts")
     assert r.returncode == 0, r.stdout + r.stderr
 
 
 def test_mypy_strict_on_the_core() -> None:
     r = _run(sys.executable, "-m", "mypy", "--strict", "--no-incremental", "--cache-dir=/dev/null",
-             str(PKG / "cvt_sim" / "model"), str(PKG / "cvt_sim" / "bag"))
+             *(str(PKG / "cvt_sim" / part) for part in ("model", "bag", "wire", "timing.py")))
     assert r.returncode == 0, r.stdout + r.stderr
 
 
 def test_the_core_imports_no_ros() -> None:
     code = ("import sys, cvt_sim.model, cvt_sim.model.paper, cvt_sim.model.scenario, cvt_sim.bag, "
-            "cvt_sim.bag.analyze, cvt_sim.bag.resimulate; "
+            "cvt_sim.bag.analyze, cvt_sim.bag.resimulate, cvt_sim.wire.convert, cvt_sim.timing; "
             "bad = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py', 'std_msgs')]; "
             "print(bad); sys.exit(1 if bad else 0)")
     r = _run(sys.executable, "-c", code)

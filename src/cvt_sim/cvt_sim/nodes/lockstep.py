@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 from ..model.engine import run_period
 from ..wire.convert import EncodedPeriod
 from .ready import waiting_for
+from .threads import run_guarded
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -149,17 +150,4 @@ class LockstepClock:
                 time.sleep(0.002)
 
     def _guarded(self) -> None:
-        """The simulation thread: ends quietly when ROS shuts down under it (SIGINT/SIGTERM)."""
-        import rclpy
-
-        try:
-            self._loop()
-        except Exception as exc:
-            if self.node.running and rclpy.ok():
-                self.node.get_logger().fatal(f"simulation stopped: {exc!r}")
-                self.node.fail(1)
-                raise
-        finally:
-            self.node.running = False
-            with self.cond:
-                self.cond.notify_all()
+        run_guarded(self.node, self.cond, self._loop)

@@ -34,6 +34,7 @@ from ..model import Actuator, Plant, PwmCommand
 from ..model.engine import run_period
 from ..timing import Lateness, OverloadMonitor, OverloadPolicy, Verdict, degraded_stride
 from ..wire.convert import EncodedPeriod
+from .threads import run_guarded
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -385,17 +386,4 @@ class RealtimeClock:
         self.node.get_logger().info(f"publishing thread: SCHED_FIFO priority {self.priority}")
 
     def _guarded(self, loop: Callable[[], None]) -> None:
-        """A clock thread: ends quietly when ROS shuts down under it (SIGINT/SIGTERM)."""
-        import rclpy
-
-        try:
-            loop()
-        except Exception as exc:
-            if self.node.running and rclpy.ok():
-                self.node.get_logger().fatal(f"simulation stopped: {exc!r}")
-                self.node.fail(1)
-                raise
-        finally:
-            self.node.running = False
-            with self.cond:
-                self.cond.notify_all()
+        run_guarded(self.node, self.cond, loop)
