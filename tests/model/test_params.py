@@ -69,3 +69,13 @@ def test_unknown_and_malformed_files(tmp_path: Path) -> None:
         load_config(f)
     f.write_text("")
     assert load_config(f) == Parameters()
+
+
+def test_parameter_files_take_exponent_numerals(tmp_path: Path) -> None:
+    p = tmp_path / "p.yaml"
+    p.write_text("/**:\n  ros__parameters:\n    flywheel_inertia: 3.28e-1\n    spring_rate: 995E0\n")
+    loaded = load_config(p)
+    assert (loaded.flywheel_inertia, loaded.spring_rate) == (0.328, 995.0)
+    p.write_text("/**:\n  ros__parameters:\n    flywheel_inertia: heavy\n")
+    with pytest.raises(ValueError, match="flywheel_inertia"):
+        load_config(p)

@@ -95,3 +95,31 @@ def test_paper_json_and_figures(tmp_path: Path) -> None:
 def test_help_on_every_subcommand(sub: list[str]) -> None:
     r = _cli(*sub, "--help")
     assert r.returncode == 0 and "usage: cvt-sim" in r.stdout
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("sample_interval: 1e-3", 1e-3), ("sample_interval: 5E-4", 5e-4), ("sample_interval: 2.5e-3", 2.5e-3),
+    ("sample_interval: +1e-3", 1e-3), ("sample_interval: .001", 1e-3), ("sample_interval: 1", 1.0),
+])
+def test_numbers_as_people_write_them(tmp_path: Path, text: str, expected: float) -> None:
+    """YAML 1.2 numerals: PyYAML alone (YAML 1.1) reads 1e-3 as a string."""
+    p = tmp_path / "s.yaml"
+    p.write_text(text + "\nperiods:\n  - {actuator: clutch, on_time: 3e-4}\n")
+    sc = load_scenario(p)
+    assert sc.sample_interval == expected and sc.commands[0].on_time == pytest.approx(3e-4)
+
+
+@pytest.mark.parametrize("value", ["1e-12", "1E-12"])
+def test_a_number_out_of_range_is_refused_by_range_not_as_text(tmp_path: Path, value: str) -> None:
+    p = tmp_path / "s.yaml"
+    p.write_text(f"sample_interval: {value}\nperiods: [{{actuator: clutch}}]\n")
+    with pytest.raises(ValueError, match=r"sample_interval = 1e-12 is out of range: allowed \[1e-9, 3600\]"):
+        load_scenario(p)
+
+
+@pytest.mark.parametrize("value", ["fast", "'1e-3'", "1e", "e-3", "1.0.0"])
+def test_text_that_is_no_number_is_still_refused_naming_the_field(tmp_path: Path, value: str) -> None:
+    p = tmp_path / "s.yaml"
+    p.write_text(f"sample_interval: {value}\nperiods: [{{actuator: clutch}}]\n")
+    with pytest.raises(ValueError, match="sample_interval"):
+        load_scenario(p)

@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from ..model import yaml_numbers
 from ..wire.convert import stamp_ns
 from .reader import bag_counts, decoded_messages
 
@@ -78,7 +78,7 @@ def load_run(bag: str | Path) -> Run:
         elif m.topic == "/cvt/pwm_cmd":
             run.commands.append((m.log_time, msg))
         elif m.topic == "/cvt/parameters":
-            doc = yaml.safe_load(msg.data)
+            doc = yaml_numbers.load(msg.data)
             if isinstance(doc, dict):
                 run.parameters = doc
     rows = rows if rows is not None else {k: [] for k in STATE_FIELDS}

@@ -20,6 +20,7 @@ from typing import Any
 
 import yaml
 
+from . import yaml_numbers
 from .refusal import Refusal, RefusalKind
 
 INF = math.inf
@@ -166,7 +167,7 @@ FIELD_BY_NAME: dict[str, FieldSpec] = {f.name: f for f in FIELDS}
 
 def _packaged_defaults() -> dict[str, float]:
     text = resources.files("cvt_sim").joinpath("data/cvt_sim.yaml").read_text(encoding="utf-8")
-    section = _model_section(yaml.safe_load(text), "cvt_sim.yaml")
+    section = _model_section(yaml_numbers.load(text), "cvt_sim.yaml")
     return {f.name: f.check(section[f.name]) for f in FIELDS}
 
 
@@ -274,7 +275,7 @@ def load_config(path: str | Path) -> Parameters:
     """Read parameters from a YAML file (flat mapping or ROS 2 parameter file)."""
     p = Path(path)
     try:
-        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+        doc = yaml_numbers.load(p.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
         raise ValueError(f"{p}: not valid YAML: {exc}") from exc
     if doc is None:

@@ -30,6 +30,7 @@ from typing import Any
 
 import yaml
 
+from . import yaml_numbers
 from .commands import PwmCommand
 from .modes import Actuator
 from .params import FIELD_BY_NAME, Parameters
@@ -144,7 +145,7 @@ def load_scenario(path: str | Path, *, base: Parameters | None = None) -> Scenar
     except OSError as exc:
         raise ValueError(f"{p}: cannot read scenario: {exc.strerror}") from None
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml_numbers.load(text)
     except yaml.YAMLError as exc:
         raise ValueError(f"{p}: not valid YAML: {exc}") from None
     return parse_scenario(doc, base=base, source=str(p))

@@ -25,7 +25,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import yaml
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
@@ -33,6 +32,7 @@ from std_msgs.msg import Float64, String
 
 from cvt_sim_interfaces.msg import TorquePreview
 
+from ..model import yaml_numbers
 from .base import CvtNode, ros_time, run_node
 from .qos import COMMAND_QOS, LATCHED_QOS
 
@@ -47,7 +47,7 @@ Profile = Callable[[float], float]
 def load_table(path: str) -> tuple[list[float], list[float]]:
     p = Path(path)
     if p.suffix.lower() in (".yaml", ".yml"):
-        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+        doc = yaml_numbers.load(p.read_text(encoding="utf-8"))
         if not isinstance(doc, dict) or "t" not in doc or "torque" not in doc:
             raise ValueError(f"{p}: expected a mapping with lists 't' [s] and 'torque' [N*m]")
         ts, vs = [float(v) for v in doc["t"]], [float(v) for v in doc["torque"]]
@@ -166,7 +166,7 @@ class SetpointNode(CvtNode):
         self.create_timer(1.0 / rate, self.tick)
 
     def on_plant_parameters(self, msg: String) -> None:
-        doc = yaml.safe_load(msg.data)
+        doc = yaml_numbers.load(msg.data)
         epoch = doc.get("epoch_ns") if isinstance(doc, dict) else None
         if not isinstance(epoch, int):
             return
