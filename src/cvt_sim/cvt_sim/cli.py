@@ -152,9 +152,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 def cmd_recover(args: argparse.Namespace) -> int:
     from .bag import recover
 
-    stats = recover(args.bag, args.out)
-    print(f"recovered {stats.message_count} messages: " +
-          ", ".join(f"{t.name} {t.count}" for t in stats.topics.values()))
+    print(recover(args.bag, args.out).describe())
     return 0
 
 
@@ -200,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, OSError) as exc:  # bad input of any kind: BagError, a parameter, a file
         print(f"cvt-sim: error: {exc}", file=sys.stderr)
         return 2
 

@@ -1,24 +1,27 @@
 """Reading bags back: raw records (mcap library) and decoded messages (rosbags).
 
 Neither needs ROS: messages decode from the definitions embedded in the
-file. :func:`recover` turns the file a hard-killed recorder left (no
-summary, maybe a torn last record) into a complete bag.
+file. Input is checked first (:mod:`.check`); data damaged past those
+checks ends in a :class:`BagError` too, never a parser's traceback.
+:func:`recover` (in :mod:`.recover`) turns a cut or damaged file into a
+complete bag.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import yaml
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel
 
-from .writer import BagStats, BagWriter, TopicInfo, write_metadata
+from .check import BagError, mcap_file, recover_hint, summary
+from .recover import Recovery, recover
+from .writer import TopicInfo, write_metadata
 
 
 @dataclass
@@ -30,19 +33,6 @@ class RawMessage:
     publish_time: int  # ns
     sequence: int
     offered_qos: list[dict[str, Any]]
-
-
-def mcap_file(bag: str | Path) -> Path:
-    """The MCAP file of a bag directory (or the file itself)."""
-    p = Path(bag)
-    if p.is_dir():
-        files = sorted(p.glob("*.mcap"))
-        if not files:
-            raise FileNotFoundError(f"{p}: no .mcap file in this bag directory")
-        return files[0]
-    if not p.is_file():
-        raise FileNotFoundError(f"{p}: no such bag")
-    return p
 
 
 def _qos(channel: Channel) -> list[dict[str, Any]]:
@@ -57,7 +47,8 @@ def raw_messages(bag: str | Path, topics: set[str] | None = None) -> Iterator[Ra
     A channel's QoS list is parsed once and shared by its messages (do not modify it).
     """
     qos: dict[int, list[dict[str, Any]]] = {}  # parsing the YAML per message cost 0.5 ms each
-    with mcap_file(bag).open("rb") as f:
+    summary(bag)  # a cut file is refused before its first message, not part-way
+    with mcap_file(bag).open("rb") as f, _damage(bag):
         reader = make_reader(f)
         for schema, channel, msg in reader.iter_messages(topics=list(topics) if topics else None,
                                                          log_time_order=True):
@@ -65,6 +56,18 @@ def raw_messages(bag: str | Path, topics: set[str] | None = None) -> Iterator[Ra
                 qos[channel.id] = _qos(channel)
             yield RawMessage(channel.topic, schema.name if schema else "", msg.data, msg.log_time,
                              msg.publish_time, msg.sequence, qos[channel.id])
+
+
+@contextmanager
+def _damage(bag: str | Path) -> Iterator[None]:
+    """Data that passed the checks but does not parse (a flipped byte in a chunk): a BagError."""
+    try:
+        yield
+    except BagError:
+        raise
+    except Exception as exc:  # decompressors and parsers raise many kinds on garbage
+        raise BagError(f"{bag}: damaged data ({type(exc).__name__}: {str(exc)[:80]}): {recover_hint(bag)}, "
+                       "skipping damaged ones") from None
 
 
 @dataclass
@@ -80,54 +83,19 @@ def decoded_messages(bag: str | Path, topics: set[str] | None = None) -> Iterato
     from rosbags.highlevel import AnyReader
 
     p = Path(bag)
-    with AnyReader([p if p.is_dir() else p.parent]) as types, mcap_file(bag).open("rb") as f:
+    summary(bag)
+    with _damage(bag), AnyReader([p if p.is_dir() else p.parent]) as types, mcap_file(bag).open("rb") as f:
         for schema, channel, msg in make_reader(f).iter_messages(topics=list(topics) if topics else None,
                                                                  log_time_order=True):
             yield DecodedMessage(channel.topic, msg.log_time, msg.publish_time,
                                  types.deserialize(msg.data, schema.name if schema else ""))
 
 
-def recover(bag: str | Path, out: str | Path | None = None) -> BagStats:
-    """Copy the readable part of a bag's MCAP file into a complete bag.
-
-    A recorder killed hard (SIGKILL, power loss) leaves an MCAP file without
-    its summary and footer, the last chunk in progress never written. Every
-    record up to the last complete one is read sequentially and written
-    anew, with a summary and ``metadata.yaml``, to ``out`` (default: the bag
-    directory with ``_recovered`` appended). What was only in the killed
-    process's memory (at most ``flush_interval``, 0.5 s by default) is gone.
-    """
-    src = mcap_file(bag)
-    dest = Path(out) if out is not None else src.parent.with_name(src.parent.name + "_recovered")
-    writer = BagWriter(dest)
-    writer.start()
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    with src.open("rb") as f:
-        try:
-            for rec in StreamReader(f, skip_magic=False, emit_chunks=False).records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    ch = channels[rec.channel_id]
-                    sc = schemas[ch.schema_id]
-                    if ch.topic not in writer.stats.topics:
-                        writer.add_topic(ch.topic, sc.name, _qos(ch), definition=sc.data.decode())
-                    writer.write(ch.topic, rec.data, rec.log_time, rec.publish_time, rec.sequence)
-        except (McapError, EOFError, ValueError, KeyError):
-            pass  # the torn tail: everything before it is kept
-    return writer.finish({"recovered_from": str(src)})
-
-
 def bag_topics(bag: str | Path) -> dict[str, tuple[str, list[dict[str, Any]]]]:
     """topic -> (type, offered QoS profiles), from the MCAP summary."""
-    with mcap_file(bag).open("rb") as f:
-        summary = make_reader(f).get_summary()
-    if summary is None:
-        raise ValueError(f"{bag}: no summary (a recorder killed hard?): run `cvt-sim recover {bag}`")
-    return {ch.topic: (summary.schemas[ch.schema_id].name, _qos(ch)) for ch in summary.channels.values()}
+    s = summary(bag)
+    return {ch.topic: (s.schemas[ch.schema_id].name if ch.schema_id in s.schemas else "", _qos(ch))
+            for ch in s.channels.values()}
 
 
 def bag_custom_data(bag: str | Path) -> dict[str, str]:
@@ -136,7 +104,10 @@ def bag_custom_data(bag: str | Path) -> dict[str, str]:
     meta = (p if p.is_dir() else p.parent) / "metadata.yaml"
     if not meta.is_file():
         return {}
-    doc = yaml.safe_load(meta.read_text(encoding="utf-8"))
+    try:
+        doc = yaml.safe_load(meta.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError):
+        return {}  # mcap_file() has refused a bag directory like this already
     info = doc.get("rosbag2_bagfile_information", {}) if isinstance(doc, dict) else {}
     custom = info.get("custom_data") if isinstance(info, dict) else None
     return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
@@ -144,12 +115,10 @@ def bag_custom_data(bag: str | Path) -> dict[str, str]:
 
 def bag_counts(bag: str | Path) -> dict[str, int]:
     """Per-topic message counts from the MCAP summary."""
-    with mcap_file(bag).open("rb") as f:
-        summary = make_reader(f).get_summary()
-    if summary is None or summary.statistics is None:
-        raise ValueError(f"{bag}: no summary (a recorder killed hard?): run `cvt-sim recover {bag}`")
-    return {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+    s = summary(bag)
+    assert s.statistics is not None  # summary() refuses a file without
+    return {s.channels[cid].topic: n for cid, n in s.statistics.channel_message_counts.items() if cid in s.channels}
 
 
-__all__ = ["DecodedMessage", "RawMessage", "TopicInfo", "bag_counts", "bag_custom_data", "bag_topics",
-           "decoded_messages", "mcap_file", "raw_messages", "recover", "write_metadata"]
+__all__ = ["BagError", "DecodedMessage", "RawMessage", "Recovery", "TopicInfo", "bag_counts", "bag_custom_data",
+           "bag_topics", "decoded_messages", "mcap_file", "raw_messages", "recover", "write_metadata"]

@@ -21,7 +21,8 @@ import numpy as np
 
 from ..model import yaml_numbers
 from ..wire.convert import stamp_ns
-from .reader import bag_counts, decoded_messages
+from .check import require_topics
+from .reader import bag_counts, bag_topics, decoded_messages
 
 # PlantState fields the analysis uses (older bags may lack some).
 STATE_FIELDS = ("mode", "flywheel_angle", "spring_input_angle", "output_angle", "flywheel_speed",
@@ -52,7 +53,13 @@ class Run:
         return name in self.state
 
 
+RECORDING = {"/cvt/state": "cvt_sim_interfaces/msg/PlantState", "/cvt/cycle": "cvt_sim_interfaces/msg/CycleReport",
+             "/cvt/pwm_cmd": "cvt_sim_interfaces/msg/PwmCommand"}  # what makes a bag a cvt_sim recording
+
+
 def load_run(bag: str | Path) -> Run:
+    """The run in ``bag``; a bag that is no cvt_sim recording, or is damaged, raises a BagError."""
+    require_topics(bag, RECORDING, bag_topics(bag))
     run = Run(counts=bag_counts(bag))
     stamps: list[int] = []
     logs: list[int] = []

@@ -92,16 +92,20 @@ def write_metadata(directory: Path, name: str, stats: BagStats, *, compression: 
 
 
 class BagWriter:
-    """Writes ``directory/<name>_0.mcap`` and ``directory/metadata.yaml`` (name = the directory's)."""
+    """Writes ``directory/<name>_0.mcap`` and ``directory/metadata.yaml``.
+
+    ``name`` defaults to the directory's; a bag written under a temporary name
+    and renamed afterwards (recovery) gives the final one.
+    """
 
     def __init__(self, directory: str | Path, *, chunk_size: int = 1 << 20, flush_interval: float = 0.5,
-                 compression: str = "zstd") -> None:
+                 compression: str = "zstd", name: str | None = None) -> None:
         if compression not in ("zstd", "lz4", "none"):
             raise ValueError(f"compression = {compression!r} is not allowed: zstd, lz4 or none")
         if not 0.0 < flush_interval <= 60.0:
             raise ValueError(f"flush_interval = {flush_interval!r} is out of range: allowed (0, 60] [s]")
         self.directory = Path(directory)
-        self.name = self.directory.name
+        self.name = name if name is not None else self.directory.name
         self.chunk_size = chunk_size
         self.flush_interval = flush_interval
         self.compression = compression

@@ -44,10 +44,13 @@ _NS_MAX = {"sec": 2147483647, "nsec": 4294967295}
 
 def get_message(type_name: str) -> Any:
     """The Python class of ``pkg/msg/Type`` (rosidl_runtime_py's lookup, which the wheels lack)."""
-    pkg, kind, name = type_name.split("/")
-    if kind != "msg":
-        raise ValueError(f"{type_name}: not a message type")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+    parts = type_name.split("/")
+    if len(parts) != 3 or parts[1] != "msg":
+        raise ValueError(f"{type_name!r} is not a message type (pkg/msg/Type)")
+    try:
+        return getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
+    except (ImportError, AttributeError):
+        raise ValueError(f"message type {type_name} is not installed here") from None
 
 
 def qos_dict(profile: Any) -> dict[str, Any]:

@@ -63,7 +63,7 @@ def main(args: list[str] | None = None) -> None:
 
         try:
             c = resimulate(opts.bag)
-        except (ValueError, FileNotFoundError) as exc:
+        except (ValueError, OSError) as exc:  # a BagError, or a file that cannot be read
             print(f"replay: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
         if opts.json:

@@ -13,7 +13,7 @@ from typing import Any
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from ..bag.reader import bag_topics, raw_messages
+from ..bag.reader import BagError, bag_topics, raw_messages
 from .base import CvtNode, ros_time
 from .qos import STREAM_QOS
 from .recorder import get_message
@@ -44,10 +44,13 @@ class ReplayNode(CvtNode):
         if opts.clock is not None:
             wanted.discard("/clock")  # ours replaces the recorded one
         remap = dict(r.split(":=", 1) for r in opts.remap)
-        self.pubs: dict[str, Any] = {
-            topic: self.create_publisher(get_message(topics[topic][0]), remap.get(topic, topic),
-                                         offered_qos(topics[topic][1]))
-            for topic in sorted(wanted)}
+        self.pubs: dict[str, Any] = {}
+        for topic in sorted(wanted):
+            try:
+                kind = get_message(topics[topic][0])
+            except ValueError as exc:
+                raise ValueError(f"{opts.bag}: {topic}: {exc}; replay the others with --topics") from None
+            self.pubs[topic] = self.create_publisher(kind, remap.get(topic, topic), offered_qos(topics[topic][1]))
         self.topics = wanted
         self.bag_time_ns = 0
         if opts.clock is not None:
@@ -72,6 +75,9 @@ class ReplayNode(CvtNode):
                 self.play_once()
                 if not opts.loop:
                     break
+        except BagError as exc:  # damage past the checks at start: what was played stands
+            self.get_logger().error(str(exc))
+            self.exit_code = 2
         finally:
             self.get_logger().info(f"replay: {self.count} messages published")
             self.finished.set()
