@@ -73,11 +73,14 @@ class Nodes:
         self.tmp = tmp
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
 
-    def start(self, name: str, *ros_args: str, argv: tuple[str, ...] = ()) -> subprocess.Popen[bytes]:
-        log = (self.tmp / f"{name}.log").open("wb")
+    def start(self, name: str, *ros_args: str, argv: tuple[str, ...] = (),
+              key: str | None = None) -> subprocess.Popen[bytes]:
+        """Run executable ``name``; ``key`` (default: the name) tells two of one executable apart."""
+        key = key or name
+        log = (self.tmp / f"{key}.log").open("wb")
         p = subprocess.Popen([exe(name), *argv, "--ros-args", *ros_args], stdout=log, stderr=subprocess.STDOUT,
                              start_new_session=True)
-        self.procs[name] = p
+        self.procs[key] = p
         return p
 
     def kill(self, name: str) -> None:

@@ -159,6 +159,45 @@ def test_controller_killed_and_restarted_resumes_tracking(nodes: Nodes, probe: P
     assert "watchdog: commands are back" in nodes.log("plant")
 
 
+def test_one_commander_at_a_time(nodes: Nodes, probe: Probe) -> None:
+    """A second controller is refused while the first holds the claim; it takes over when the first goes."""
+    from std_srvs.srv import Trigger
+
+    nodes.start("controller")
+    nodes.start("plant", "-p", "publish_rate_hz:=100.0")
+    assert _driven(probe, 600.0, 10)
+    other = probe.node.create_publisher(Float64, "/cvt/setpoint_b", COMMAND_QOS)
+    nodes.start("controller", "-r", "__node:=controller_b", "-r", "/cvt/torque_setpoint:=/cvt/setpoint_b",
+                key="controller_b")
+
+    def both(ref_a: float = 600.0) -> None:
+        probe.publish_setpoint(ref_a)
+        other.publish(Float64(data=-300.0))
+
+    since = len(probe.cycles)
+    t0 = time.monotonic()
+    assert probe.spin_until(lambda: both() or (probe.states and probe.states[-1].foreign_commands >= 20), 60.0)
+    assert all(c.torque_reference == 600.0 for c in probe.cycles[since:]), "the second controller got through"
+    lines = nodes.log("plant").count("holds the command claim")
+    assert 1 <= lines <= 2 + (time.monotonic() - t0) / 2.0, "one line per 2 s at most"
+    assert "/controller holds the command claim" in nodes.log("plant")
+    # The first one goes: the claim passes to the second, whose commands now drive.
+    stop_in_order(nodes, "controller")
+    since = len(probe.cycles)
+    assert probe.spin_until(lambda: both() or sum(c.torque_reference == -300.0 for c in probe.cycles[since:]) >= 5,
+                            30.0), nodes.log("plant")[-2000:]
+    assert "command claim passed: /controller_b commands the plant" in nodes.log("plant")
+    refused = probe.states[-1].foreign_commands
+    assert probe.spin_until(lambda: both() and False, 1.0) is False
+    assert probe.states[-1].foreign_commands == refused, "nobody else is commanding"
+    # Released, the next command's publisher (the same one) takes it anew.
+    client = probe.node.create_client(Trigger, "/cvt/release_command_claim")
+    assert client.wait_for_service(timeout_sec=10.0)
+    assert probe.call(client, Trigger.Request()).success
+    assert probe.spin_until(lambda: both() or "command claim taken: /controller_b" in nodes.log("plant"), 10.0)
+    stop_in_order(nodes, "controller_b", "plant")
+
+
 def test_plant_restarted_the_controller_resynchronises(nodes: Nodes, probe: Probe) -> None:
     nodes.start("controller")
     nodes.start("plant", "-p", "publish_rate_hz:=100.0")

@@ -37,11 +37,12 @@ def test_every_sample_message_reads_back_with_rclpy(period: tuple) -> None:
         assert js.effort[1] == run.samples.spring_torque[i]
         stamp = 1_797_000_000_123_456_789 + int(run.times_ns[i])
         assert js.header.stamp.sec * 10**9 + js.header.stamp.nanosec == stamp
-        live = (True, 2, 3, 4, 5, 6, False, 1000.0)
+        live = (True, 2, 3, 4, 5, 6, 7, False, 1000.0)
         st = deserialize_message(wire.finish_state(m.state[i], *live), PlantState)
         assert (st.period_index, st.mode, st.flywheel_angle, st.energy_residual) == (
             0, int(run.samples.mode[i]), x[0], run.residual[i])
-        assert (st.watchdog_active, st.watchdog_trips, st.dropped_commands, st.publish_rate) == (True, 2, 6, 1000.0)
+        assert (st.watchdog_active, st.watchdog_trips, st.dropped_commands, st.foreign_commands, st.publish_rate) == (
+            True, 2, 6, 7, 1000.0)
         clock = deserialize_message(m.clock[i], Clock)
         assert clock.clock.sec * 10**9 + clock.clock.nanosec == stamp
     cr = deserialize_message(m.cycle, CycleReport)

@@ -38,5 +38,6 @@ uint64 overruns                 # samples published after their deadline (real-t
 uint64 late_commands            # commands that arrived after the period they were meant for began
 uint64 refused_commands         # commands refused: bad fields or stamps (stale, future, out of order)
 uint64 dropped_commands         # commands lost to fault injection (fault_drop_probability)
+uint64 foreign_commands         # commands refused: another publisher holds the command claim
 bool overloaded                 # the plant cannot hold its sample rate in real time (see overload_policy)
 float64 publish_rate            # samples published per simulated second now [Hz] (publish_rate_hz, or less after a degrade)

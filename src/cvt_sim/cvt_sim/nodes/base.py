@@ -151,12 +151,13 @@ class RateLimitedLog:
         self._last: dict[str, float] = {}
         self._dropped: dict[str, int] = {}
 
-    def warn(self, key: str, text: str) -> None:
+    def warn(self, key: str, text: str | Callable[[], str]) -> None:
+        """``text``, or what it returns when a line is due (for text that is costly to make)."""
         now = time.monotonic()
         if now - self._last.get(key, -math.inf) >= self._interval:
             extra = self._dropped.pop(key, 0)
             suffix = f" ({extra} more like this since the last report)" if extra else ""
-            self._node.get_logger().warning(text + suffix)
+            self._node.get_logger().warning((text if isinstance(text, str) else text()) + suffix)
             self._last[key] = now
         else:
             self._dropped[key] = self._dropped.get(key, 0) + 1

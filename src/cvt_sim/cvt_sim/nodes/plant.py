@@ -29,7 +29,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import rclpy
 import yaml
@@ -42,6 +42,7 @@ from std_srvs.srv import Trigger
 from cvt_sim_interfaces.msg import CycleReport, PlantState
 from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
+from ..claim import ClaimVerdict, CommandClaim, same_gid
 from ..model import Plant, PwmCommand, roadload
 from ..model.faults import FAULT_FIELDS, CommandGate, Faults, FaultSettings
 from ..model.modes import W3
@@ -52,6 +53,9 @@ from ..wire.convert import Wire, command_from_msg, stamp_ns
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, run_node
 from .qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_STREAM_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
 from .ready import waiting_for
+
+if TYPE_CHECKING:
+    from rclpy.subscription import MessageInfo
 
 MAX_RATE_HZ = 100_000.0
 
@@ -95,6 +99,7 @@ class Counters:
     late_commands: int = 0
     refused_commands: int = 0
     dropped_commands: int = 0
+    foreign_commands: int = 0
     overloaded: bool = False
     publish_rate: float = 0.0
     names: tuple[str, ...] = field(default=(), repr=False)
@@ -172,9 +177,12 @@ class PlantNode(CvtNode):
         self.log = RateLimitedLog(self)
         self.running = True
         self.streams = Streams(self, self.lockstep)
-        self.create_subscription(PwmCommandMsg, "/cvt/pwm_cmd", self.on_command,
-                                 COMMAND_QOS if self.lockstep else REALTIME_CONTROL_QOS)
+        self.commands = self.create_subscription(PwmCommandMsg, "/cvt/pwm_cmd", self.on_command,
+                                                 COMMAND_QOS if self.lockstep else REALTIME_CONTROL_QOS)
+        self.claim = CommandClaim()
+        self.alive_checked = 0.0  # when the command publishers were last looked up [monotonic s]
         self.create_service(Trigger, "/cvt/reset", self.on_reset)
+        self.create_service(Trigger, "/cvt/release_command_claim", self.on_release_claim)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         # Stamps = epoch (integer ns) + exact simulated time (integer ns): no float rounding.
         self.epoch_ns = 0 if self.lockstep else self.get_clock().now().nanoseconds
@@ -189,7 +197,9 @@ class PlantNode(CvtNode):
         self.clock.start()
 
     # -- inputs ------------------------------------------------------------------
-    def on_command(self, msg: PwmCommandMsg) -> None:
+    def on_command(self, msg: PwmCommandMsg, info: MessageInfo) -> None:
+        if not self.claimed(info):
+            return
         try:
             cmd = command_from_msg(msg)
             if self.lockstep and cmd.period_ns < self.sample_ns:
@@ -221,6 +231,48 @@ class PlantNode(CvtNode):
                 self.counters.late_commands += 1
             self.clock.command(cmd)
             self.cond.notify_all()
+
+    def claimed(self, info: MessageInfo) -> bool:
+        """Is this command's publisher the one that holds the claim (or may now take it)?"""
+        raw = info.get("publisher_gid")
+        gid = bytes(raw["data"]) if isinstance(raw, dict) and raw.get("data") else None  # none before Jazzy
+        alive = None
+        if gid is not None and self.claim.holder is not None and gid != self.claim.holder \
+                and time.monotonic() - self.alive_checked > 0.2:  # a graph query per refusal would cost
+            self.alive_checked = time.monotonic()
+            alive = [bytes(i.endpoint_gid) for i in self.get_publishers_info_by_topic(self.commands.topic_name)]
+        with self.cond:
+            now, _start, period = self.clock.position()
+            verdict = self.claim.admit(gid, now, self.timeout_periods * period, alive)
+            self.counters.foreign_commands = self.claim.refused
+        if verdict is ClaimVerdict.REFUSED:
+            holder, count = self.claim.holder, self.claim.refused
+            self.log.warn("claim", lambda: (
+                f"PWM command from {self.publisher_name(gid)} refused: {self.publisher_name(holder)} holds the "
+                f"command claim ({count} refused so far; it passes on when the holder goes or is silent for the "
+                "watchdog time, or on /cvt/release_command_claim)"))
+            return False
+        if verdict is not ClaimVerdict.HELD:
+            self.get_logger().info(f"command claim {verdict.value}: {self.publisher_name(gid)} commands the plant")
+        return True
+
+    def publisher_name(self, gid: bytes | None) -> str:
+        """The node that owns a command publisher, as the graph names it."""
+        if gid is None:
+            return "a publisher"
+        for i in self.get_publishers_info_by_topic(self.commands.topic_name):
+            if same_gid(bytes(i.endpoint_gid), gid) and not i.node_name.startswith("_NODE_NAME_UNKNOWN"):
+                return f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+        return f"publisher {gid.hex()[:16]} (its node not yet named in the graph)"
+
+    def on_release_claim(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self.cond:
+            was = self.claim.release()
+        response.success = True
+        response.message = ("command claim released: the next command's publisher takes it" if was is not None
+                            else "no publisher held the command claim")
+        self.get_logger().info(response.message)
+        return response
 
     def on_set_parameters(self, params: list[Parameter[Any]]) -> Any:
         try:
