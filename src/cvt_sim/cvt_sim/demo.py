@@ -255,7 +255,8 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
             if mon.reported_until() >= args.duration or time.monotonic() - t0 > 20 + 5 * args.duration:
                 break
     finally:
-        codes = {n: c for n, c in zip(procs, [stop([p], STOP_BOUND[n])[0] for n, p in procs.items()], strict=True)}
+        # The plant first: stopped after the controller, its watchdog would fire at the end of every run.
+        codes = {n: stop([procs[n]], STOP_BOUND[n])[0] for n in reversed(procs)}
         try:
             for _ in range(20):  # drain what is already on the wire
                 rclpy.spin_once(mon.node, timeout_sec=0.01)
