@@ -41,6 +41,7 @@ import argparse
 import json
 import os
 import random
+import struct
 import sys
 import tempfile
 import time
@@ -50,6 +51,7 @@ from typing import Any
 import numpy as np
 
 SAMPLE = 1e-3
+HEADER_STAMP = struct.Struct("<iI")  # std_msgs/Header stamp: int32 sec, uint32 nanosec
 
 
 def floor_main() -> None:
@@ -198,6 +200,7 @@ def realtime_run(duration: float, env: dict[str, str], logs: Path) -> dict[str, 
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
+    from cvt_sim.nodes.base import take_queued
     from cvt_sim.nodes.qos import COMMAND_QOS, STREAM_QOS
     from cvt_sim.procs import node_command, start, stop
     from cvt_sim_interfaces.msg import PlantState
@@ -207,19 +210,33 @@ def realtime_run(duration: float, env: dict[str, str], logs: Path) -> dict[str, 
     plant_stamp: list[int] = []
     recording = [False]
 
-    def on_plant(m: Any, info: Any) -> None:
+    def on_plant(data: bytes, info: Any) -> None:
         if recording[0]:
             src["plant"].append(info["source_timestamp"])
-            plant_stamp.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+            sec, nsec = HEADER_STAMP.unpack_from(data, 4)  # after the 4-byte CDR encapsulation header
+            plant_stamp.append(sec * 1_000_000_000 + nsec)
 
     def keep(name: str) -> Any:
-        return lambda m, info: src[name].append(info["source_timestamp"]) if recording[0] else None
+        return lambda data, info: src[name].append(info["source_timestamp"]) if recording[0] else None
 
-    node.create_subscription(JointState, "/cvt/joint_states", on_plant, STREAM_QOS)
-    node.create_subscription(JointState, "/bench/timer", keep("baseline"), STREAM_QOS)
-    node.create_subscription(JointState, "/bench/floor/joint_states", keep("floor"), STREAM_QOS)
+    def drained(topic: str, kind: Any, take: Any) -> None:
+        """Raw, and all that is queued taken per wake-up: one executor round per message
+        cannot keep up with four 1 kHz streams, and a sample the monitor misses would
+        count as a period error of the publisher's."""
+        holder: list[Any] = []
+
+        def cb(data: bytes, info: Any) -> None:
+            take(data, info)
+            for got, got_info in take_queued(holder[0], 2000):
+                take(got, got_info)
+
+        holder.append(node.create_subscription(kind, topic, cb, STREAM_QOS, raw=True))
+
+    drained("/cvt/joint_states", JointState, on_plant)
+    drained("/bench/timer", JointState, keep("baseline"))
+    drained("/bench/floor/joint_states", JointState, keep("floor"))
     # The floor's state has a reader, as the plant's has the controller.
-    node.create_subscription(PlantState, "/bench/floor/state", lambda m: None, STREAM_QOS)
+    drained("/bench/floor/state", PlantState, lambda data, info: None)
     setpoint = node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
     node.create_timer(0.1, lambda: setpoint.publish(Float64(data=600.0)))
 
@@ -256,6 +273,7 @@ def realtime_run(duration: float, env: dict[str, str], logs: Path) -> dict[str, 
     plant["controller_cpu_share"] = cpu["controller"]
     plant["drift_s"] = float(np.median(lag[-n:]) - np.median(lag[:n]))
     plant["stamp_interval_exact"] = bool(np.all(np.diff(stamp) == round(SAMPLE * 1e9)))
+    plant["monitor_missed"] = int((stamp[-1] - stamp[0]) // round(SAMPLE * 1e9) + 1 - stamp.size)
     plant["plant_overruns"] = int(state1.overruns - state0.overruns)
     plant["late_commands"] = int(state1.late_commands - state0.late_commands)
     plant["watchdog_trips"] = int(state1.watchdog_trips - state0.watchdog_trips)
@@ -359,7 +377,8 @@ def main() -> int:
           f"   {f['cpu_per_sample_s'] * 1e6:10.1f}")
     print(f"  p99 ratio plant/timer: {ratio:.3f} (target <= 0.25); CPU per sample plant/floor: {cpu_ratio:.2f} "
           f"(target <= 2); drift {p['drift_s'] * 1e3:.3f} ms (target < 2 ms); plant overrun counter "
-          f"{p['plant_overruns']}, late commands {p['late_commands']}")
+          f"{p['plant_overruns']}, late commands {p['late_commands']}; plant samples this monitor missed "
+          f"{p['monitor_missed']}")
     for x in lock:
         print(f"lockstep at {x['rate_hz']:g} Hz samples: {x['sim_s_per_wall_s']:.1f} simulated s per wall s")
     print(f"targets met: {all(checks.values())} {checks}")
