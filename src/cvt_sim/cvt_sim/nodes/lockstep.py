@@ -40,6 +40,10 @@ class LockstepClock:
 
     # -- the node's side (node.cond held) -------------------------------------------
     def start(self) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.commands = SingleThreadedExecutor(context=self.node.context)
+        self.commands.add_node(self.node.command_node)
         self.thread.start()
 
     def join(self, timeout: float) -> None:
@@ -99,7 +103,7 @@ class LockstepClock:
                 plant = node.plant
                 if plant.period_index > delay_periods:
                     while node.running and not self.queue:
-                        self.cond.wait(0.1)
+                        self._take_commands()
                     if not node.running:
                         return
                     cmd = self.queue.pop(0)
@@ -109,6 +113,16 @@ class LockstepClock:
                 run = run_period(plant, node.sample_ns, cmd)
                 msgs = node.wire.encode_period(run, node.epoch_ns, node.faults, plant.params, with_clock=True)
             self._publish(msgs, gen, wall0, rtf)
+
+    def _take_commands(self) -> None:
+        """Wait for the next command on this thread (node.cond held; released meanwhile so
+        that resets and parameter changes get through). The command subscription's own
+        node is spun here, so its callback runs without a hand-over to another thread."""
+        self.cond.release()
+        try:
+            self.commands.spin_once(timeout_sec=0.05)
+        finally:
+            self.cond.acquire()
 
     def _publish(self, m: EncodedPeriod, gen: int, wall0: float, rtf: float) -> None:
         node = self.node

@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 import rclpy
 import yaml
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -177,8 +178,14 @@ class PlantNode(CvtNode):
         self.log = RateLimitedLog(self)
         self.running = True
         self.streams = Streams(self, self.lockstep)
-        self.commands = self.create_subscription(PwmCommandMsg, "/cvt/pwm_cmd", self.on_command,
-                                                 COMMAND_QOS if self.lockstep else REALTIME_CONTROL_QOS)
+        # Lockstep: the simulation thread takes its commands itself, from a node of their own
+        # that it spins (the main executor's hand-over cost a tenth of lockstep's throughput).
+        self.command_node: Node = Node(f"{self.get_name()}_commands", namespace=self.get_namespace(),
+                                       context=self.context, use_global_arguments=False,
+                                       start_parameter_services=False) if self.lockstep else self
+        self.commands = self.command_node.create_subscription(
+            PwmCommandMsg, self.resolve_topic_name("/cvt/pwm_cmd"), self.on_command,
+            COMMAND_QOS if self.lockstep else REALTIME_CONTROL_QOS)
         self.claim = CommandClaim()
         self.alive_checked = 0.0  # when the command publishers were last looked up [monotonic s]
         self.create_service(Trigger, "/cvt/reset", self.on_reset)
@@ -341,6 +348,8 @@ class PlantNode(CvtNode):
         with self.cond:
             self.cond.notify_all()
         self.clock.join(2.0)
+        if self.command_node is not self:
+            self.command_node.destroy_node()
         # What is still queued reaches its readers before we go. Acknowledgements come
         # with DDS heartbeats (Fast DDS: every 3 s), so both wait longer than one: a
         # recorder behind on a loaded machine still gets the run's tail. Lockstep,
