@@ -87,3 +87,18 @@ def test_a_reader_takes_fields_from_the_bytes(period: tuple) -> None:
     s = state_sample(rec)
     assert s.period_index == 0 and s.time == pytest.approx(0.009) and np.array_equal(s.state, run.samples.state[9])
     assert wire.state_record(b"\x00\x01\x00\x00" + b"\x00" * 10) is None  # not this layout: None, not garbage
+
+
+def test_the_state_head_is_the_sample_fields(period: tuple) -> None:
+    """What the controller screens a state on equals what it would decode in full."""
+    wire, _, m = period
+    for head in m.state:
+        data = wire.finish_state(head, *([0] * len(wire.live_fields)))
+        s = state_sample(deserialize_message(data, PlantState))
+        stamp, k, start, t_in = wire.state_head(data)
+        assert (stamp, k, start, t_in) == (s.stamp_ns, s.period_index, s.period_start, s.time_in_period)
+        assert start + t_in == s.time
+    assert wire.state_head(b"\x00\x01\x00\x00" + b"\x00" * 10) is None
+    assert wire.state_head(b"\x00\x00\x00\x00" + data[4:]) is None  # big endian: not this layout
+    with pytest.raises(ValueError, match="wire order"):
+        wire.plant_state.picker("period_index", "header.stamp.sec")

@@ -245,9 +245,20 @@ class ControllerNode(CvtNode):
 
     def on_state_data(self, data: bytes) -> None:
         """A serialized state, then every one already queued behind it."""
-        self.on_state(self._decoded(data))
+        self._take(data)
         for got, _ in take_queued(self.state_sub):
-            self.on_state(self._decoded(got))
+            self._take(got)
+
+    def _take(self, data: bytes) -> None:
+        """One serialized state: screened on its first fields, decoded only when it is answered
+        or held (most are passed by: one answer per period, twenty to fifty samples)."""
+        head = self.wire.state_head(data)
+        if head is None or self.waiting is not None:
+            self.on_state(self._decoded(data))
+            return
+        stamp, k, start, t_in = head
+        if self._screen(stamp, k, start + t_in, t_in):
+            self._proceed(self._decoded(data))
 
     def _decoded(self, data: bytes) -> StateSample:
         rec = self.wire.state_record(data)
@@ -261,12 +272,16 @@ class ControllerNode(CvtNode):
         if self.waiting is not None:
             self.backlog.append(msg)
             return
-        k = msg.period_index
-        stamp = msg.stamp_ns
+        if self._screen(msg.stamp_ns, msg.period_index, msg.time, msg.time_in_period):
+            self._proceed(msg)
+
+    def _screen(self, stamp: int, k: int, t: float, time_in_period: float) -> bool:
+        """Follow the plant's time origin from a state's stamp [ns], period index, time and time
+        in its period [s]; True for the state this period is answered on."""
         # The plant's time origin: stamp less its simulated time. A reset or a
         # restarted plant moves it (or sends the period index back): it runs no
         # command of ours now.
-        epoch = stamp - round(msg.time * 1e9)
+        epoch = stamp - round(t * 1e9)
         moved = self.epoch is not None and abs(epoch - self.epoch) > 0.5e9 * self.current.period
         if k < self.sent_for or moved:
             self.get_logger().info(f"plant restarted or reset (period {self.sent_for} -> {k}, time origin moved "
@@ -276,8 +291,10 @@ class ControllerNode(CvtNode):
             self.current = PwmCommand(period=self.params.pwm_period)
             self.ctrl.reset()
         self.epoch = epoch
-        if k <= self.sent_for or msg.time_in_period > 0.5 * self.current.period:
-            return  # answer each period once, early in it
+        return not (k <= self.sent_for or time_in_period > 0.5 * self.current.period)  # once, early in it
+
+    def _proceed(self, msg: StateSample) -> None:
+        """Answer the state a period is answered on, or hold it for a preview that reaches it."""
         if self.sim_time and self.preview_behind(*self._times(msg)):
             self.preview_waits += 1
             self.waiting = (msg, time.monotonic())

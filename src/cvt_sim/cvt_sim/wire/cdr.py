@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import re
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -194,6 +194,25 @@ class Layout:
                              f"({self.size} bytes, CDR little endian)")
         out: np.void = np.frombuffer(data, dtype=self.dtype, count=1)[0]
         return out
+
+    def picker(self, *paths: str) -> Callable[[bytes], tuple[Any, ...] | None]:
+        """A reader of a few scalar fields (in wire order) straight from a serialized message of
+        this layout; it answers None for bytes of another size or encoding. Cheaper than :meth:`decode` for a
+        reader that looks at most messages only to pass them by."""
+        idx = [self._names.index(p) for p in paths]
+        if idx != sorted(idx) or any(not isinstance(self._formats[i], str) for i in idx):
+            raise ValueError(f"{self.type_name}: a picker reads scalars in wire order, not {paths}")
+        fmt, pos = "<", _HEADER + self._offsets[idx[0]]
+        start = pos
+        for i in idx:
+            off = _HEADER + self._offsets[i]
+            fmt += "x" * (off - pos) + _STRUCT[self._formats[i]]
+            pos = off + np.dtype(self._formats[i]).itemsize
+        unpack, size = struct.Struct(fmt).unpack_from, self.size
+
+        def pick(data: bytes) -> tuple[Any, ...] | None:
+            return unpack(data, start) if len(data) == size and data[:_HEADER] == ENCAPSULATION else None
+        return pick
 
     def tail(self, first: str) -> tuple[int, struct.Struct]:
         """(offset, packer) of the fields from ``first`` to the end, scalars only, with their padding.

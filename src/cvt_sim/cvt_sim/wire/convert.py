@@ -8,6 +8,7 @@ the fixed layouts of :mod:`.cdr`, which is what the plant publishes.
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, NamedTuple
@@ -148,6 +149,20 @@ class Wire:
             return self.plant_state.decode(data)
         except ValueError:
             return None
+
+    @cached_property
+    def _state_head(self) -> Callable[[bytes], tuple[Any, ...] | None]:
+        return self.plant_state.picker("header.stamp.sec", "header.stamp.nanosec", "period_index",
+                                       "period_start", "time_in_period")
+
+    def state_head(self, data: bytes) -> tuple[int, int, float, float] | None:
+        """(stamp [ns], period_index, period_start [s], time_in_period [s]) of a serialized
+        PlantState of this layout, or None (another version of the message)."""
+        got = self._state_head(data)
+        if got is None:
+            return None
+        sec, nsec, k, start, t = got
+        return sec * NS + nsec, k, start, t
 
     def finish_state(self, head: bytes, *live: Any) -> bytes:
         """A PlantState's bytes with its live fields (watchdog_active on) filled in."""
