@@ -12,9 +12,11 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability
 # falls behind (a recorder) hold the writer back instead of losing samples.
 LOCKSTEP_STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.VOLATILE)
-# Commands and setpoints: reliable; the plant and controller use the latest, a
-# recorder that falls behind a little still gets every one.
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# Commands, setpoints and previews: reliable, and deep enough that a recorder as
+# far behind as lockstep's keep-all streams let it fall (Fast DDS holds 5000 samples
+# a writer) still gets every one: with 100, a lockstep soak at 200 Hz samples (ten a
+# period) lost commands while its recorder caught up.
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 # The real-time control path's readers (the controller's state and preview, the
 # plant's commands): best effort. A reliable reader delivers in order, so one
 # lost packet holds back every later sample until the writer resends it, which
