@@ -13,6 +13,8 @@ the change of (DDS source time - sample stamp), median over the last minute
 against the first.
 
     python tests/bench/soak.py [--sim-hours 1] [--realtime-minutes 10] [--lockstep-rate 200]
+
+Prints a machine calibration figure first and its figures as one JSON line last.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_realtime import holding_monitor, latest_state, private_ros_env
+from calibrate import calibration, describe
 
 RSS_TARGET_MB = 20.0
 
@@ -188,6 +191,8 @@ def main() -> int:
     args = ap.parse_args()
     import rclpy
 
+    cal = calibration()
+    print(describe(cal), flush=True)
     env = private_ros_env()
     tmp = Path(tempfile.mkdtemp(prefix="cvt_soak_"))
     rclpy.init()
@@ -197,7 +202,9 @@ def main() -> int:
     finally:
         rclpy.try_shutdown()
     worst = max([*lock["rss_growth_mb"].values(), *rt["rss_growth_mb"].values()])
-    met = worst < RSS_TARGET_MB and lock["lost_total"] == 0 and abs(rt["drift_s"]) < 2e-3
+    # A recorder's own loss count (sequence numbers, every topic) shows in its exit code.
+    clean = not any(lock["exit_codes"]) and not any(rt["exit_codes"])
+    met = worst < RSS_TARGET_MB and lock["lost_total"] == 0 and abs(rt["drift_s"]) < 2e-3 and clean
     print(f"lockstep: {lock['sim_seconds']:.0f} s simulated at {lock['rate_hz']:g} Hz in {lock['wall_seconds']:.0f} s "
           f"wall ({lock['sim_s_per_wall_s']:.2f}x), recorded {lock['bag_bytes'] / 1e6:.0f} MB, lost "
           f"{lock['lost_total']}; RSS growth after warm-up " +
@@ -207,8 +214,8 @@ def main() -> int:
           f"{rt['overruns']}, late commands {rt['late_commands']}, watchdog trips {rt['watchdog_trips']}; RSS growth "
           + ", ".join(f"{k} {v:+.1f} MB" for k, v in rt["rss_growth_mb"].items())
           + f"; energy residual {rt['energy_residual_J']:.3e} J")
-    print(f"targets (RSS growth < {RSS_TARGET_MB:g} MB, nothing lost, drift < 2 ms) met: {met}")
-    print(json.dumps({"lockstep": lock, "realtime": rt, "worst_rss_growth_mb": worst,
+    print(f"targets (RSS growth < {RSS_TARGET_MB:g} MB, nothing lost, drift < 2 ms, every exit code 0) met: {met}")
+    print(json.dumps({"calibration": cal, "lockstep": lock, "realtime": rt, "worst_rss_growth_mb": worst,
                       "targets": {"rss_growth_mb": RSS_TARGET_MB, "lost_total": 0, "drift_s": 2e-3},
                       "targets_met": bool(met)}))
     return 0
