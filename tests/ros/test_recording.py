@@ -300,3 +300,35 @@ def test_topics_that_appear_later_and_sigterm(nodes: Nodes, ros: None, tmp_path:
         got = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()
                if c.topic == "/late/news"]
     assert got == [f"item {i}" for i in range(50)]
+
+
+def test_a_plant_stream_that_never_arrives_is_reported(nodes: Nodes, ros: None, tmp_path: Path) -> None:
+    """A matched plant stream with no message, while the others came, fails the recording loudly."""
+    import yaml
+    from sensor_msgs.msg import JointState
+
+    nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=silent")
+    node = Node("half_plant")
+    state = node.create_publisher(PlantState, "/cvt/state", STREAM_QOS)
+    joints = node.create_publisher(JointState, "/cvt/joint_states", STREAM_QOS)  # offered, never published
+    end = time.monotonic() + 20.0
+    while time.monotonic() < end and not (state.get_subscription_count() and joints.get_subscription_count()):
+        rclpy.spin_once(node, timeout_sec=0.05)
+    assert state.get_subscription_count() and joints.get_subscription_count(), nodes.log("recorder")
+    for i in range(20):
+        msg = PlantState()
+        msg.period_index = i
+        state.publish(msg)
+        rclpy.spin_once(node, timeout_sec=0.01)
+    time.sleep(1.0)
+    p = nodes.procs.pop("recorder")
+    os.killpg(p.pid, signal.SIGINT)
+    code = p.wait(timeout=30)
+    node.destroy_node()
+    log = nodes.log("recorder")
+    assert code == 3, log  # EXIT_INCOMPLETE
+    assert re.search(r"no message recorded on /cvt/joint_states\b", log), log
+    meta = yaml.safe_load((tmp_path / "silent" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["custom_data"]["topics_without_messages"] == "/cvt/joint_states", meta["custom_data"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    assert counts["/cvt/state"] == 20 and counts.get("/cvt/joint_states", 0) == 0  # a channel comes with its first
