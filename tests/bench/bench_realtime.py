@@ -24,7 +24,9 @@ reports per stream:
   against the first), and the plant's own overrun counter.
 
 Targets: drift under 2 ms, rate within 0.01 % of 1000 Hz, p99 period error at
-most a quarter of the rclpy timer's, CPU per sample at most twice the floor's.
+most a quarter of the rclpy timer's, CPU per sample at most twice the floor's,
+and the plant's SCHED_FIFO publishing thread busy at most 10 % of a core (its
+own CPU time over its run, which the plant logs at exit).
 
 Lockstep: plant (lockstep, as fast as it can) and controller on use_sim_time,
 for --lockstep-seconds of wall time at 1 kHz and 200 Hz samples: simulated
@@ -41,6 +43,7 @@ import argparse
 import json
 import os
 import random
+import re
 import struct
 import sys
 import tempfile
@@ -277,6 +280,9 @@ def realtime_run(duration: float, env: dict[str, str], logs: Path) -> dict[str, 
     plant["plant_overruns"] = int(state1.overruns - state0.overruns)
     plant["late_commands"] = int(state1.late_commands - state0.late_commands)
     plant["watchdog_trips"] = int(state1.watchdog_trips - state0.watchdog_trips)
+    # The SCHED_FIFO publishing thread's own CPU over its run, as the plant logs it at exit.
+    busy = re.search(r"publishing thread: .* busy share ([0-9.]+)", (logs / "plant.log").read_text())
+    plant["publisher_busy_share"] = float(busy.group(1)) if busy else float("nan")
     out = {"plant": plant, "wall_s": wall, "exit_codes": codes}
     for name in ("baseline", "floor"):
         f = stream_figures(np.array(src[name], dtype=np.int64))
@@ -357,12 +363,14 @@ def main() -> int:
     cpu_ratio = p["cpu_per_sample_s"] / f["cpu_per_sample_s"] if f["cpu_per_sample_s"] > 0 else float("inf")
     at_1k = next(x for x in lock if x["rate_hz"] == 1000.0)
     targets = {"drift_s": 2e-3, "rate_rel_error": 1e-4, "p99_ratio_to_baseline": 0.25,
-               "cpu_per_sample_ratio_to_floor": 2.0, "lockstep_1khz_sim_s_per_wall_s": 20.0}
+               "cpu_per_sample_ratio_to_floor": 2.0, "lockstep_1khz_sim_s_per_wall_s": 20.0,
+               "publisher_busy_share": 0.10}
     checks = {
         "drift": abs(p["drift_s"]) < targets["drift_s"],
         "rate": abs(p["rate_hz"] / 1000.0 - 1.0) <= targets["rate_rel_error"],
         "p99_ratio": ratio <= targets["p99_ratio_to_baseline"],
         "cpu_per_sample": cpu_ratio <= targets["cpu_per_sample_ratio_to_floor"],
+        "publisher_busy": p["publisher_busy_share"] <= targets["publisher_busy_share"],
         # Set on the README's machine: compare with the calibration figure on another.
         "lockstep_1khz": at_1k["sim_s_per_wall_s"] >= targets["lockstep_1khz_sim_s_per_wall_s"],
     }
@@ -379,6 +387,8 @@ def main() -> int:
           f"(target <= 2); drift {p['drift_s'] * 1e3:.3f} ms (target < 2 ms); plant overrun counter "
           f"{p['plant_overruns']}, late commands {p['late_commands']}; plant samples this monitor missed "
           f"{p['monitor_missed']}")
+    print(f"  the plant's SCHED_FIFO publishing thread: busy share {p['publisher_busy_share']:.3f} of a core "
+          "(target <= 0.10)")
     for x in lock:
         print(f"lockstep at {x['rate_hz']:g} Hz samples: {x['sim_s_per_wall_s']:.1f} simulated s per wall s")
     print(f"targets met: {all(checks.values())} {checks}")

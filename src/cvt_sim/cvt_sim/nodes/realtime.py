@@ -84,6 +84,7 @@ class RealtimeClock:
         self.plan_waits = 0              # deadlines reached before their plan was ready
         self.just_published = threading.Event()  # set by each sample published: the planner's cue
         self.publish_failures = 0        # messages a writer refused (a reader too far behind)
+        self.busy = (0.0, 0.0)           # the publishing thread's (CPU, wall) time while it ran [s]
         self.publisher = threading.Thread(target=self._guarded, args=(self._publish_loop,), name="cvt-publish",
                                           daemon=True)
         self.planner = threading.Thread(target=self._guarded, args=(self._plan_loop,), name="cvt-plan",
@@ -145,6 +146,9 @@ class RealtimeClock:
                  f"({self.plan_waits} deadlines reached before their period was planned, {self.publish_failures} "
                  "messages refused by a writer)")
         log.info(f"timing: {self.lateness.summary()}; {self.node.counters.overruns} overruns")
+        cpu, wall = self.busy
+        if wall > 0:
+            log.info(f"publishing thread: {cpu:.3f} s of CPU in {wall:.3f} s, busy share {cpu / wall:.3f}")
 
     def _current_index(self) -> int:
         """The period being published (or about to be: the last plan's end, not planned yet)."""
@@ -219,6 +223,14 @@ class RealtimeClock:
         with self.cond:
             self._start_wall()
         self._raise_priority()
+        cpu0, wall0 = time.thread_time(), time.monotonic()
+        try:
+            self._publish_until_stopped()
+        finally:
+            self.busy = (time.thread_time() - cpu0, time.monotonic() - wall0)
+
+    def _publish_until_stopped(self) -> None:
+        node = self.node
         while node.running:
             with self.cond:
                 due = self._peek()
