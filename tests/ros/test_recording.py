@@ -259,7 +259,8 @@ def test_resimulating_a_lockstep_recording_is_identical(nodes: Nodes, probe: Pro
     probe.publish_setpoint(600.0, 0.5)
     nodes.start("plant", "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=200.0",
                 "-p", "lockstep_min_subscribers:=3")  # controller, recorder, this probe
-    assert probe.spin_until(lambda: len(probe.cycles) >= 60, 60.0), nodes.log("plant")[-1000:]
+    assert probe.spin_until(lambda: len(probe.cycles) >= 60, 60.0), "\n".join(
+        f"--- {name}:\n{nodes.log(name)[-1500:]}" for name in ("plant", "controller", "recorder"))
     # The plant first (its last samples reach the recorder before it goes), the recorder last.
     for name in ("plant", "controller", "recorder"):
         p = nodes.procs.pop(name)

@@ -79,17 +79,23 @@ class LockstepClock:
         need_clock = int(node.settings["lockstep_min_clock_subscribers"])
         clock = node.streams.clock
         assert clock is not None
-        waited = 0.0
+        t0 = time.monotonic()
+        next_log = 5.0  # [s] of wall time waited: then every 30 s
         while node.running and not (node.count_publishers("/cvt/pwm_cmd") > 0
                                     and node.streams.state.get_subscription_count() >= need
                                     and clock.get_subscription_count() >= need_clock
                                     and node.streams.all_ready(node)):
             time.sleep(0.05)
-            waited += 0.05
-            if abs(waited - 5.0) < 0.025 or waited % 30.0 < 0.05 < waited:
-                node.get_logger().info(f"lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd "
-                                       f"({need} readers of /cvt/state, {need_clock} of /clock; not ready yet: "
-                                       f"{', '.join(sorted(waiting_for(node))) or 'none'})")
+            if time.monotonic() - t0 >= next_log:
+                next_log += 30.0
+                s = node.streams
+                node.get_logger().info(
+                    f"lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd: "
+                    f"{node.count_publishers('/cvt/pwm_cmd')} command publishers, "
+                    f"{s.state.get_subscription_count()} of {need} readers of /cvt/state, "
+                    f"{clock.get_subscription_count()} of {need_clock} of /clock; announced readers not ready: "
+                    f"{', '.join(sorted(waiting_for(node))) or 'none'}; every reader in the graph matched: "
+                    f"{s.readers_matched(node)}")
         node.get_logger().info(f"lockstep: starting; /cvt/state read by {node.streams.readers(node)}")
 
     def _loop(self) -> None:
