@@ -348,3 +348,36 @@ def test_injected_faults_repeat_with_the_seed(nodes: Nodes, ros: None) -> None:
     assert sa[-1].dropped_commands > 0
     # Delay 0.1 s = 2 periods: periods 1 and 2 still run without a command.
     assert [c.actuator for c in ca[:3]] == [0, 0, 0] and any(c.actuator == 1 for c in ca[3:])
+
+
+def test_a_lockstep_command_waits_until_every_reader_in_the_graph_is_matched(nodes: Nodes, probe: Probe) -> None:
+    """On simulated time a command goes out once every /cvt/pwm_cmd reader the graph shows is matched.
+
+    A recorder's reader matched first must not stand for the plant's: a command
+    published before the plant's reader matched is lost to it, and the lockstep
+    plant would wait for it for ever. Here the second reader asks for a
+    durability the controller's writer does not offer, so it never matches: the
+    command is held MATCH_WAIT (2 s), then sent to the others with a warning.
+    """
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from cvt_sim.nodes.qos import STREAM_QOS
+    from cvt_sim_interfaces.msg import PlantState
+
+    got: list[float] = []
+    probe.node.create_subscription(PwmCommand, "/cvt/pwm_cmd", lambda m: got.append(time.monotonic()), COMMAND_QOS)
+    never = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    probe.node.create_subscription(PwmCommand, "/cvt/pwm_cmd", lambda m: None, never)
+    state = probe.node.create_publisher(PlantState, "/cvt/state", STREAM_QOS)
+    nodes.start("controller", "-p", "use_sim_time:=true")
+    assert probe.spin_until(lambda: state.get_subscription_count() > 0
+                            and probe.setpoint_pub.get_subscription_count() > 0, 20.0), nodes.log("controller")
+    probe.publish_setpoint(600.0, 0.5)
+    msg = PlantState()
+    msg.header.stamp = stamp_from_ns(1_000_000_000)
+    sent = time.monotonic()
+    state.publish(msg)
+    assert probe.spin_until(lambda: bool(got), 20.0), nodes.log("controller")
+    assert got[0] - sent >= 1.5, (got[0] - sent, nodes.log("controller"))
+    assert re.search(r"1 of its readers not matched to this writer after 2 s", nodes.log("controller"))

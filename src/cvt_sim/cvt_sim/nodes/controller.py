@@ -64,6 +64,8 @@ PREVIEW_KEEP = 2.0  # [s] of points kept from earlier previews
 # [s] of wall time a lockstep answer waits for a preview reaching its reference: a
 # setpoint node started before the plant may take a few seconds to discover its /clock.
 PREVIEW_WAIT = 5.0
+# [s] of wall time a lockstep command waits for every reader of /cvt/pwm_cmd in the graph to match.
+MATCH_WAIT = 2.0
 
 # Every setting of the controller, each row with its range (the model's come on top).
 SETTINGS = (*CONTROLLER_FIELDS, *LIMIT_FIELDS, *PERIOD_FIELDS, *PREDICTIVE_FIELDS)
@@ -96,6 +98,7 @@ class ControllerNode(CvtNode):
         self.pub = self.create_publisher(PwmCommandMsg, "/cvt/pwm_cmd", COMMAND_QOS)
         self.unsent: PwmCommandMsg | None = None  # a command waiting for the plant's reader to match
         self.unsent_timer: Timer | None = None
+        self.unsent_since = 0.0  # when the held command was held [monotonic s]
         # The state first (the executor serves subscriptions in creation order), and
         # only the latest setpoint kept: a flood of setpoints never delays a command.
         # On simulated time (lockstep) every state and preview must arrive; in real
@@ -351,16 +354,33 @@ class ControllerNode(CvtNode):
         plant's command reader; a command published then is lost, and a lockstep
         plant would wait for it forever.
         """
-        if self.pub.get_subscription_count() > 0:
+        if self._readers_matched():
             self.pub.publish(out)
             return
         self.unsent = out
+        self.unsent_since = time.monotonic()
         if self.unsent_timer is None:
             self.unsent_timer = self.create_timer(0.005, self._send_unsent,
                                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    def _readers_matched(self) -> bool:
+        """Some reader is matched to the command writer; on simulated time, every reader the graph
+        shows (a recorder's, matched first, must not stand for the plant's), for at most
+        MATCH_WAIT of wall time: a reader that never matches (another QoS) then holds nothing up."""
+        n = self.pub.get_subscription_count()
+        if n == 0:
+            return False
+        if not self.sim_time or n >= self.count_subscribers(self.pub.topic_name):
+            return True
+        if self.unsent is not None and time.monotonic() - self.unsent_since > MATCH_WAIT:
+            self.log.warn("unmatched", f"{self.pub.topic_name}: {self.count_subscribers(self.pub.topic_name) - n} "
+                          f"of its readers not matched to this writer after {MATCH_WAIT:g} s (incompatible QoS?): "
+                          "sending to the others")
+            return True
+        return False
+
     def _send_unsent(self) -> None:
-        if self.unsent is not None and self.pub.get_subscription_count() > 0:
+        if self.unsent is not None and self._readers_matched():
             self.pub.publish(self.unsent)
             self.unsent = None
         if self.unsent is None and self.unsent_timer is not None:
