@@ -333,3 +333,36 @@ def test_a_plant_stream_that_never_arrives_is_reported(nodes: Nodes, ros: None, 
     assert meta["custom_data"]["topics_without_messages"] == "/cvt/joint_states", meta["custom_data"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
     assert counts["/cvt/state"] == 20 and counts.get("/cvt/joint_states", 0) == 0  # a channel comes with its first
+
+
+def test_a_recorder_that_receives_nothing_says_so(nodes: Nodes, ros: None, tmp_path: Path) -> None:
+    """Matched, and not even the latched parameters come: an error at once, exit 3 at the end.
+
+    The stand-in plant offers its latched parameters and a stream but sends
+    nothing, which is what a recorder whose data path is broken sees.
+    """
+    import yaml
+    from std_msgs.msg import String
+
+    from cvt_sim.nodes.qos import LATCHED_QOS
+
+    nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=dark")
+    node = Node("dark_plant")
+    params = node.create_publisher(String, "/cvt/parameters", LATCHED_QOS)
+    state = node.create_publisher(PlantState, "/cvt/state", STREAM_QOS)
+    end = time.monotonic() + 20.0
+    while time.monotonic() < end and not (params.get_subscription_count() and state.get_subscription_count()):
+        rclpy.spin_once(node, timeout_sec=0.05)
+    assert params.get_subscription_count() and state.get_subscription_count(), nodes.log("recorder")
+    end = time.monotonic() + 20.0
+    while time.monotonic() < end and "nothing reaches this recorder" not in nodes.log("recorder"):
+        time.sleep(0.2)
+    log = nodes.log("recorder")
+    assert "nothing reaches this recorder" in log, log
+    p = nodes.procs.pop("recorder")
+    os.killpg(p.pid, signal.SIGINT)
+    code = p.wait(timeout=30)
+    node.destroy_node()
+    assert code == 3, nodes.log("recorder")
+    meta = yaml.safe_load((tmp_path / "dark" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["custom_data"]["topics_without_messages"] == "/cvt/parameters,/cvt/state", meta["custom_data"]

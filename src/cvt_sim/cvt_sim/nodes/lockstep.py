@@ -20,6 +20,9 @@ from ..wire.convert import EncodedPeriod
 from .ready import waiting_for
 from .threads import run_guarded
 
+# [s] of wall time without the awaited command before the plant says so (then every 30 s).
+STALL_WARN = 10.0
+
 if TYPE_CHECKING:
     from collections.abc import Callable
 
@@ -42,8 +45,8 @@ class LockstepClock:
     def start(self) -> None:
         from rclpy.executors import SingleThreadedExecutor
 
-        self.commands = SingleThreadedExecutor(context=self.node.context)
-        self.commands.add_node(self.node.command_node)
+        self.command_executor = SingleThreadedExecutor(context=self.node.context)
+        self.command_executor.add_node(self.node.command_node)
         self.thread.start()
 
     def join(self, timeout: float) -> None:
@@ -108,8 +111,12 @@ class LockstepClock:
             with self.cond:
                 plant = node.plant
                 if plant.period_index > delay_periods:
+                    waited_from, next_warn = time.monotonic(), STALL_WARN
                     while node.running and not self.queue:
                         self._take_commands()
+                        if time.monotonic() - waited_from >= next_warn:
+                            next_warn += 30.0
+                            self._warn_stalled(plant.period_index, time.monotonic() - waited_from)
                     if not node.running:
                         return
                     cmd = self.queue.pop(0)
@@ -120,13 +127,21 @@ class LockstepClock:
                 msgs = node.wire.encode_period(run, node.epoch_ns, node.faults, plant.params, with_clock=True)
             self._publish(msgs, gen, wall0, rtf)
 
+    def _warn_stalled(self, period: int, waited: float) -> None:
+        sub = self.node.commands
+        self.node.get_logger().warning(
+            f"lockstep: no command for period {period} in {waited:.0f} s of wall time (simulated time stands "
+            f"still); {sub.get_publisher_count()} command publishers matched to this reader. A controller that "
+            "is stopped, or that receives no /cvt/state (see 'A reader that receives nothing' in "
+            "docs/reliability.md), looks like this")
+
     def _take_commands(self) -> None:
         """Wait for the next command on this thread (node.cond held; released meanwhile so
         that resets and parameter changes get through). The command subscription's own
         node is spun here, so its callback runs without a hand-over to another thread."""
         self.cond.release()
         try:
-            self.commands.spin_once(timeout_sec=0.05)
+            self.command_executor.spin_once(timeout_sec=0.05)
         finally:
             self.cond.acquire()
 

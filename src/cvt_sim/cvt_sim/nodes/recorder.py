@@ -89,6 +89,9 @@ KNOWN_TOPICS = {
 # The plant's sample streams: if some arrive and another does not, the recording is broken.
 PLANT_STREAMS = ("/cvt/joint_states", "/cvt/spring_torque", "/cvt/state", "/cvt/cycle")
 EXIT_INCOMPLETE = 3
+# The plant's latched parameters reach a matched reader on matching: none this long
+# [s] after the match, and nothing reaches this recorder at all (docs/reliability.md).
+LATCHED_WAIT = 5.0
 
 SETTINGS: tuple[FieldSpec, ...] = (
     FieldSpec("topics", "", "topic patterns to record (fnmatch); every matching topic, also later ones",
@@ -125,6 +128,8 @@ class RecorderNode(CvtNode):
         self.lock = threading.Lock()  # subs (discovery adds to them) and the bag (both threads at stop)
         self.losses = SequenceTracker()
         self.offered: set[str] = set()  # topics a publisher was seen offering
+        self.offered_at: dict[str, float] = {}  # when each was first seen offered [monotonic s]
+        self.blackout_logged = False
         self.closed = False
         self.running = True
         self.log = RateLimitedLog(self)
@@ -154,6 +159,8 @@ class RecorderNode(CvtNode):
         for topic, sub in subs:
             if sub is not None and topic not in self.offered and sub.get_publisher_count() > 0:
                 self.offered.add(topic)
+                self.offered_at.setdefault(topic, time.monotonic())
+        self._check_blackout()
         for topic, types in self.get_topic_names_and_types():
             if topic in self.subs or not self._wanted(topic):
                 continue
@@ -263,11 +270,30 @@ class RecorderNode(CvtNode):
         """Messages written so far: run_node waits until this stops moving before stop()."""
         return self.bag.stats.message_count
 
+    def _blackout(self) -> bool:
+        """The plant's latched parameters, matched LATCHED_WAIT ago or more, never came (lock held)."""
+        since = self.offered_at.get("/cvt/parameters")
+        info = self.bag.stats.topics.get("/cvt/parameters")
+        return since is not None and (info is None or info.count == 0) and time.monotonic() - since >= LATCHED_WAIT
+
+    def _check_blackout(self) -> None:
+        with self.lock:
+            blackout = not self.blackout_logged and self._blackout()
+        if blackout:
+            self.blackout_logged = True
+            self.get_logger().error(
+                f"nothing reaches this recorder: the plant's latched /cvt/parameters, matched {LATCHED_WAIT:g} s "
+                "ago, has not arrived (a matched transient-local reader gets it at once); this run will be "
+                "recorded without it (see 'A reader that receives nothing' in docs/reliability.md)")
+
     def missing_streams(self) -> list[str]:
-        """Plant streams offered but never received while another of them (or its parameters) arrived."""
+        """Plant topics offered but never received: streams while another of them (or the parameters)
+        arrived, and every offered one when not even the latched parameters came (lock held)."""
         counts = {t: i.count for t, i in self.bag.stats.topics.items()}
-        plant_ran = any(counts.get(t, 0) for t in PLANT_STREAMS) or counts.get("/cvt/parameters", 0) > 0
-        return [t for t in PLANT_STREAMS if plant_ran and t in self.offered and not counts.get(t, 0)]
+        blackout = self._blackout()
+        plant_ran = any(counts.get(t, 0) for t in PLANT_STREAMS) or counts.get("/cvt/parameters", 0) > 0 or blackout
+        streams = [t for t in PLANT_STREAMS if plant_ran and t in self.offered and not counts.get(t, 0)]
+        return ["/cvt/parameters", *streams] if blackout else streams
 
     def stop(self) -> None:
         """The taker stopped, what is still queued taken, then the bag finished; the counts printed."""
@@ -308,8 +334,9 @@ class RecorderNode(CvtNode):
             self.get_logger().error(f"{self.losses.total} messages lost: " + ", ".join(
                 f"{t} {v.lost}" for t, v in self.losses.topics.items() if v.lost))
         if missing:
-            self.get_logger().error(f"no message recorded on {', '.join(missing)} although its publisher was "
-                                    "matched and the plant's other topics arrived")
+            self.get_logger().error(f"no message recorded on {', '.join(missing)} although matched to its publisher"
+                                    + (": nothing from the plant reached this recorder" if self._blackout() else
+                                       " while the plant's other topics arrived"))
         if (self.losses.total or missing) and not self.exit_code:
             self.exit_code = EXIT_INCOMPLETE
         return stats
