@@ -55,9 +55,11 @@ def test_overload_degrade_settles_at_a_rate_it_holds_on_the_same_grid(nodes: Nod
     from cvt_sim.nodes.qos import REALTIME_CONTROL_QOS
     from cvt_sim_interfaces.msg import PlantState
 
-    # Best effort: a reliable reader this slow would itself hold the writer back.
+    # Best effort: a reliable reader this slow would itself hold the writer back. Reading
+    # costs CPU too: on one core it can overload the plant again, which then degrades
+    # further, so what must hold is that it settles, with this reader on.
     probe.node.create_subscription(PlantState, "/cvt/state", got.append, REALTIME_CONTROL_QOS)
-    assert probe.spin_until(lambda: len(got) >= 50, 20.0)
+    assert probe.spin_until(lambda: len(got) >= 50 and not got[-1].overloaded, 60.0), nodes.log("plant")[-3000:]
     last = got[-1]
     assert 0 < last.publish_rate < 100000.0 and not last.overloaded, (last.publish_rate, last.overloaded)
     stride_ns = round(1e9 / last.publish_rate)

@@ -24,8 +24,8 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliabilit
 # for seconds. A late sample is worth nothing here (the plant refuses a stale
 # command); the next comes one sample or period later. The writers stay reliable,
 # so a recorder (reliable reader) still gets every message. Lockstep, where
-# nothing may be lost and time waits, keeps reliable readers. Depth as the
-# command stream's: a burst that arrives while the executor is busy is not cut.
+# nothing may be lost and time waits, keeps reliable readers. Depth 100: a burst
+# that arrives while the executor is busy is not cut.
 REALTIME_CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                                   reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 # Where only the newest value matters to the reader (the controller's setpoint).
