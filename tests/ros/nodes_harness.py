@@ -25,7 +25,6 @@ from std_msgs.msg import Float64  # noqa: E402
 from cvt_sim.nodes.base import take_queued  # noqa: E402
 from cvt_sim.nodes.qos import COMMAND_QOS, STREAM_QOS  # noqa: E402
 from cvt_sim.nodes.ready import ReadyMarker  # noqa: E402
-from cvt_sim.procs import pace_start  # noqa: E402
 from cvt_sim.wire.convert import stamp_ns  # noqa: E402
 from cvt_sim_interfaces.msg import CycleReport, PlantState  # noqa: E402
 
@@ -78,7 +77,6 @@ class Nodes:
               key: str | None = None) -> subprocess.Popen[bytes]:
         """Run executable ``name``; ``key`` (default: the name) tells two of one executable apart."""
         key = key or name
-        pace_start()
         log = (self.tmp / f"{key}.log").open("wb")
         p = subprocess.Popen([exe(name), *argv, "--ros-args", *ros_args], stdout=log, stderr=subprocess.STDOUT,
                              start_new_session=True)

@@ -9,29 +9,14 @@ and that is reported: its exit code is then -9.
 
 from __future__ import annotations
 
-import math
 import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 # [s] from SIGINT to exit, by node: its documented shutdown bound and a margin.
 STOP_BOUND = {"plant": 15.0, "recorder": 30.0, "controller": 10.0, "setpoint": 10.0, "replay": 10.0}
-# [s] between two process starts from here: of two nodes started within milliseconds of
-# each other, both have been seen matched and then receiving nothing (a Fast DDS
-# shared-memory fault, docs/reliability.md); a node takes about a second to start.
-START_GAP = 1.0
-_last_start = [-math.inf]
-
-
-def pace_start() -> None:
-    """Wait until START_GAP has passed since the last process start from this process."""
-    wait = _last_start[0] + START_GAP - time.monotonic()
-    if wait > 0:
-        time.sleep(wait)
-    _last_start[0] = time.monotonic()
 
 
 def node_command(name: str) -> list[str]:
@@ -42,7 +27,6 @@ def node_command(name: str) -> list[str]:
 
 
 def start(cmd: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen[bytes]:
-    pace_start()
     f = log.open("wb")
     return subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
