@@ -200,15 +200,10 @@ class Layout:
         this layout; it answers None for bytes of another size or encoding. Cheaper than :meth:`decode` for a
         reader that looks at most messages only to pass them by."""
         idx = [self._names.index(p) for p in paths]
-        if idx != sorted(idx) or any(not isinstance(self._formats[i], str) for i in idx):
+        if idx != sorted(idx):
             raise ValueError(f"{self.type_name}: a picker reads scalars in wire order, not {paths}")
-        fmt, pos = "<", _HEADER + self._offsets[idx[0]]
-        start = pos
-        for i in idx:
-            off = _HEADER + self._offsets[i]
-            fmt += "x" * (off - pos) + _STRUCT[self._formats[i]]
-            pos = off + np.dtype(self._formats[i]).itemsize
-        unpack, size = struct.Struct(fmt).unpack_from, self.size
+        start, packer = self._packed(idx, "a picker reads scalars")
+        unpack, size = packer.unpack_from, self.size
 
         def pick(data: bytes) -> tuple[Any, ...] | None:
             return unpack(data, start) if len(data) == size and data[:_HEADER] == ENCAPSULATION else None
@@ -220,14 +215,19 @@ class Layout:
         For fields known only when a message goes out: ``data[:offset] + packer.pack(*values)``.
         """
         i = self._names.index(first)
+        return self._packed(list(range(i, len(self._names))), "a tail holds scalars")
+
+    def _packed(self, idx: list[int], why: str) -> tuple[int, struct.Struct]:
+        """(offset in the message, struct) of the scalar fields ``idx`` (in wire order), padding between."""
         fmt = "<"
-        pos = self._offsets[i]
-        for name, f, off in zip(self._names[i:], self._formats[i:], self._offsets[i:], strict=True):
+        pos = self._offsets[idx[0]]
+        for i in idx:
+            f, off = self._formats[i], self._offsets[i]
             if not isinstance(f, str):
-                raise ValueError(f"{self.type_name}: {name} is an array; a tail holds scalars")
+                raise ValueError(f"{self.type_name}: {self._names[i]} is an array; {why}")
             fmt += "x" * (off - pos) + _STRUCT[f]
             pos = off + np.dtype(f).itemsize
-        return _HEADER + self._offsets[i], struct.Struct(fmt)
+        return _HEADER + self._offsets[idx[0]], struct.Struct(fmt)
 
 
 def _align(pos: int, size: int) -> int:
