@@ -164,7 +164,9 @@ def test_one_commander_at_a_time(nodes: Nodes, probe: Probe) -> None:
     from std_srvs.srv import Trigger
 
     nodes.start("controller")
-    nodes.start("plant", "-p", "publish_rate_hz:=100.0")
+    # A watchdog time of 2 s, not 0.15: on one loaded core the first controller can be starved
+    # that long, and its claim would then pass on by design. Going away passes it at once.
+    nodes.start("plant", "-p", "publish_rate_hz:=100.0", "-p", "command_timeout_periods:=40")
     assert _driven(probe, 600.0, 10)
     other = probe.node.create_publisher(Float64, "/cvt/setpoint_b", COMMAND_QOS)
     nodes.start("controller", "-r", "__node:=controller_b", "-r", "/cvt/torque_setpoint:=/cvt/setpoint_b",

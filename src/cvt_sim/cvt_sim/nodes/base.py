@@ -11,6 +11,7 @@ and one validator per row, at start-up and for runtime changes alike.
 from __future__ import annotations
 
 import difflib
+import faulthandler
 import gc
 import math
 import signal
@@ -189,6 +190,8 @@ def run_node(make: Callable[[], CvtNode], name: str, args: list[str] | None = No
     A ValueError while constructing (a bad start-up parameter) is printed with
     its reason and the process exits 2. The node's ``exit_code`` is the process's.
     """
+    # A crash in the middleware's C code prints every thread's Python stack, not just "-11".
+    faulthandler.enable()
     # Our own SIGINT/SIGTERM handling, so that background threads stop before
     # the ROS context goes (rclpy's handler would shut it down under them).
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
