@@ -11,10 +11,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
+from .batch import predict_periods
 from .commands import PwmCommand
-from .modes import Actuator
+from .modes import Actuator, FloatArray
 from .plant import Plant
 
 Cost = Callable[[float], float]
@@ -53,21 +55,66 @@ def threshold_on_time(model: Plant, reference: float, *, margin: float = 0.01,
 
 def optimal_on_time(model: Plant, reference: float, *, period: float | None = None,
                     actuator: Actuator = Actuator.CLUTCH, grid: int = 48,
-                    max_on_time: float | None = None) -> tuple[float, float]:
+                    max_on_time: float | None = None, xatol: float = 1e-12) -> tuple[float, float]:
     """The paper's Optimization I from the model's state.
 
     The on-time in [0, max_on_time] minimising the predicted
     ||y - T||_L2 over one period. Returns (on_time [s], predicted norm
-    [N*m*s^0.5]).
+    [N*m*s^0.5]). Candidates are predicted in batches (:mod:`.batch`): the
+    grid, then finer grids around its best point down to ``xatol`` [s].
     """
     period = model.command.period if period is None else period
     hi = period if max_on_time is None else min(max_on_time, period)
+    costs = batch_costs(model, actuator, period, reference)
+    return minimize_on_grids(costs, 0.0, hi, grid, xatol=xatol)
 
-    def cost(on_time: float) -> float:
-        cmd = PwmCommand(actuator, min(max(on_time, 0.0), period), period, reference)
-        return model.predict_period(cmd).tracking_error
 
-    return minimize_on_grid(cost, 0.0, hi, grid)
+BatchCost = Callable[[FloatArray], FloatArray]
+
+
+def batch_costs(model: Plant, actuator: Actuator, period: float, reference: float) -> BatchCost:
+    """Tracking errors of one period for an array of on-times [s], from the model's state.
+
+    Batched where the two-piece prediction holds; the rest (a state event in
+    the period) one by one with the plant's exact event location.
+    """
+    z0 = model.augmented_state()
+    tables = model.tables
+
+    def cost(on_times: FloatArray) -> FloatArray:
+        on = np.clip(on_times, 0.0, period)
+        b = predict_periods(tables, z0, actuator, on, period, reference)
+        out = b.tracking_error
+        for i in np.flatnonzero(~b.exact).tolist():
+            out[i] = model.predict_period(PwmCommand(actuator, float(on[i]), period, reference)).tracking_error
+        return out
+
+    return cost
+
+
+def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: float = 1e-12,
+                      refine: int = 16) -> tuple[float, float]:
+    """Global-then-local minimum of a scalar cost on [lo, hi], every step one batch.
+
+    A grid of n + 1 points, then grids of ``refine`` + 1 points on the two
+    cells around the best point so far, until a cell is narrower than ``xatol``.
+    """
+    xs = np.linspace(lo, hi, n + 1)
+    vals = cost(xs)
+    i = int(np.argmin(vals))
+    best_x, best_v = float(xs[i]), float(vals[i])
+    step = (hi - lo) / n if n else 0.0
+    while step > xatol:
+        a, b = max(best_x - step, lo), min(best_x + step, hi)
+        if b <= a:
+            break
+        xs = np.linspace(a, b, refine + 1)
+        vals = cost(xs)
+        i = int(np.argmin(vals))
+        if vals[i] < best_v:
+            best_x, best_v = float(xs[i]), float(vals[i])
+        step = (b - a) / refine
+    return best_x, best_v
 
 
 def minimize_on_grid(cost: Cost, lo: float, hi: float, n: int, *,

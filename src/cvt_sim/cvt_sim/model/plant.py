@@ -142,6 +142,10 @@ class Plant:
         trial._events_at_instant = 0
         return trial.run_periods([command]).periods[0]
 
+    def augmented_state(self) -> FloatArray:
+        """z = [x, Tin, Tout] now: what the mode tables propagate (a copy)."""
+        return self._z()
+
     def actuated_torque(self, actuator: Actuator) -> Callable[[float], float]:
         """y(t) [N*m], t [s] from now, if ``actuator`` were switched on now and held.
 

@@ -125,6 +125,7 @@ class ModePropagator:
         self.rate = abs(osc.s) + math.sqrt(abs(osc.d)) if osc.n else 0.0
         # Longest piece evaluated in one go: keeps e^{st} sinh(rt) far from overflow.
         self.max_span = 200.0 / self.rate if self.rate > 0 else math.inf
+        self._unit_rules: dict[int, tuple[FloatArray, FloatArray]] = {}
 
     @staticmethod
     def _count_zero(mags: FloatArray, norm: float) -> int:
@@ -229,6 +230,19 @@ class ModePropagator:
             return h * GL_UNIT_X, h * GL_UNIT_W
         nodes = (np.arange(panels)[:, None] * h + h * GL_UNIT_X[None, :]).ravel()
         return nodes, np.tile(h * GL_UNIT_W, panels)
+
+    def unit_rule(self, longest: float) -> tuple[FloatArray, FloatArray]:
+        """Nodes and weights on [0, 1] of the composite rule an interval of ``longest`` [s] needs.
+
+        Scaled by an interval's length they integrate over it, as :meth:`gauss_nodes`
+        does; one rule serves many intervals of one piece (cached by panel count).
+        """
+        panels = max(1, math.ceil(longest * self.rate / _PANEL))
+        rule = self._unit_rules.get(panels)
+        if rule is None:
+            unit = ((np.arange(panels)[:, None] + GL_UNIT_X[None, :]) / panels).ravel()
+            rule = self._unit_rules[panels] = (unit, np.tile(GL_UNIT_W / panels, panels))
+        return rule
 
     def interval_nodes(self, starts: FloatArray, lengths: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Nodes (m, q) and weights (m, q) integrating over each [starts[i], starts[i] + lengths[i]].

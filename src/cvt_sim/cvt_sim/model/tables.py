@@ -42,6 +42,19 @@ class ModeTables:
     events: list[EventFn] = field(default_factory=list)
     op: FloatArray = field(default_factory=lambda: np.zeros(0))  # z0 -> basis coefficients of `full`
     abs_full_t: FloatArray = field(default_factory=lambda: np.zeros(0))  # |full|^T, for rounding scales
+    # For batched predictions (.batch): the rows y, then each event's g and dg/dt, and the state.
+    watch_full: FloatArray = field(default_factory=lambda: np.zeros(0))  # (7, n_watch): their values at z
+    watch_op: FloatArray = field(default_factory=lambda: np.zeros(0))    # (n_watch * nb, 7): their increments
+    state_op: FloatArray = field(default_factory=lambda: np.zeros(0))    # (7 * nb, 7): the state's increments
+
+    def __post_init__(self) -> None:
+        if self.op.size:
+            nb = self.prop.n_basis
+            rows = [ROW_Y] + [r for ev in self.events for r in (ev.row, ev.row + 1)]
+            per_row = self.op.reshape(-1, nb, self.op.shape[1])
+            self.watch_full = np.ascontiguousarray(self.full[:, rows])
+            self.watch_op = np.ascontiguousarray(per_row[rows].reshape(-1, self.op.shape[1]))
+            self.state_op = np.ascontiguousarray(per_row[:N_AUG].reshape(-1, self.op.shape[1]))
 
 
 def build_tables(p: Parameters) -> dict[Mode, ModeTables]:

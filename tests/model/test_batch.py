@@ -1,0 +1,87 @@
+"""Batched period predictions against the plant's sequential path, and the searches built on them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cvt_sim.model import Parameters, Plant, PwmCommand
+from cvt_sim.model.batch import predict_periods
+from cvt_sim.model.control import minimize_on_grid, optimal_on_time
+from cvt_sim.model.modes import N_STATE, Actuator
+
+MACHINES = {"paper": {}, "light damper": {"damping_rate": 0.9162}}
+
+
+def _moving_plant(params: Parameters, rng: np.random.Generator) -> Plant:
+    plant = Plant(params, PwmCommand(period=0.05))
+    on = float(rng.uniform(1e-4, 6e-4))
+    plant.run_periods([PwmCommand(Actuator.CLUTCH, on, 0.05, 600.0)] * int(rng.integers(0, 40)))
+    return plant
+
+
+def _sequential(plant: Plant, cmd: PwmCommand) -> tuple[float, np.ndarray]:
+    trial = plant.clone()
+    report = trial.predict_period(cmd)
+    trial.run_periods([cmd])
+    return report.tracking_error, trial.state.copy()
+
+
+@pytest.mark.parametrize("machine", MACHINES)
+@pytest.mark.parametrize("actuator", [Actuator.CLUTCH, Actuator.BRAKE])
+def test_batch_agrees_with_the_plant_where_it_says_exact(machine: str, actuator: Actuator) -> None:
+    rng = np.random.default_rng(7)
+    params = Parameters().replace(load_torque=100.0, **MACHINES[machine])
+    checked = 0
+    for _ in range(6):
+        plant = _moving_plant(params, rng)
+        period = float(rng.choice([0.01, 0.02, 0.05]))
+        ref = float(rng.uniform(50.0, 1500.0)) * (1.0 if actuator is Actuator.CLUTCH else -0.5)
+        ons = np.concatenate([[0.0, period], rng.uniform(0.0, min(period, 0.008), 10)])
+        b = predict_periods(plant.tables, plant.augmented_state(), actuator, ons, period, ref)
+        for i in np.flatnonzero(b.exact):
+            err, state = _sequential(plant, PwmCommand(actuator, float(ons[i]), period, ref))
+            assert b.tracking_error[i] == pytest.approx(err, rel=1e-11, abs=1e-9)
+            scale = np.maximum(np.abs(state), 1.0)
+            assert np.all(np.abs(b.end[i, :N_STATE] - state) <= 1e-9 * scale), (b.end[i, :N_STATE], state)
+            checked += 1
+    assert checked >= 30  # the rest: ratchet releases and stalls (see the next test)
+
+
+def test_an_event_in_the_period_is_left_to_the_plant() -> None:
+    # The spring barely wound while the car rolls at speed: the ratchet releases within the
+    # period (HELD -> FREE), which the two-piece prediction does not model.
+    params = Parameters().replace(load_torque=0.0, damping_rate=0.9162, initial_output_speed=10.0)
+    plant = Plant(params, PwmCommand(period=0.05))
+    ons = np.array([0.0, 2e-6, 5e-6, 2e-3])
+    b = predict_periods(plant.tables, plant.augmented_state(), Actuator.CLUTCH, ons, 0.05, 100.0)
+    changes = [plant.clone().run_periods([PwmCommand(Actuator.CLUTCH, float(u), 0.05, 100.0)]).mode_changes
+               for u in ons]
+    released = [any(c.cause == "ratchet_release" for c in ch) for ch in changes]
+    assert any(released), "the scenario must release the ratchet for some on-time"
+    for i, rel in enumerate(released):
+        if rel:
+            assert not b.exact[i], ons[i]
+    # and what it keeps, it gets right
+    for i in np.flatnonzero(b.exact):
+        err, _ = _sequential(plant, PwmCommand(Actuator.CLUTCH, float(ons[i]), 0.05, 100.0))
+        assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
+
+
+@pytest.mark.parametrize("machine", MACHINES)
+def test_optimal_on_time_finds_the_sequential_searchs_minimum(machine: str) -> None:
+    rng = np.random.default_rng(3)
+    params = Parameters().replace(load_torque=100.0, **MACHINES[machine])
+    for _ in range(8):
+        plant = _moving_plant(params, rng)
+        for actuator, ref in ((Actuator.CLUTCH, float(rng.uniform(50, 1500))),
+                              (Actuator.BRAKE, -float(rng.uniform(50, 800)))):
+            period = float(rng.choice([0.01, 0.02, 0.05]))
+            on, cost = optimal_on_time(plant, ref, period=period, actuator=actuator, grid=24)
+
+            def scalar(u: float, a: Actuator = actuator, r: float = ref, p: float = period) -> float:
+                return plant.predict_period(PwmCommand(a, min(max(u, 0.0), p), p, r)).tracking_error
+
+            _, old_cost = minimize_on_grid(scalar, 0.0, period, 24)
+            assert cost == pytest.approx(scalar(on), rel=1e-12)  # what it reports is what the plant does
+            assert cost <= old_cost * (1.0 + 1e-12)  # and no worse than Brent on the same grid
