@@ -48,24 +48,32 @@ def test_batch_agrees_with_the_plant_where_it_says_exact(machine: str, actuator:
     assert checked >= 30  # the rest: ratchet releases and stalls (see the next test)
 
 
-def test_an_event_in_the_period_is_left_to_the_plant() -> None:
-    # The spring barely wound while the car rolls at speed: the ratchet releases within the
-    # period (HELD -> FREE), which the two-piece prediction does not model.
-    params = Parameters().replace(load_torque=0.0, damping_rate=0.9162, initial_output_speed=10.0)
+@pytest.mark.parametrize(("load", "speed"), [(0.0, 10.0), (2000.0, 0.5), (3000.0, 0.3)])
+@pytest.mark.parametrize("actuator", [Actuator.CLUTCH, Actuator.BRAKE])
+def test_a_release_in_the_period_is_predicted_and_anything_after_it_is_left_to_the_plant(
+        load: float, speed: float, actuator: Actuator) -> None:
+    # A barely wound spring while the car rolls: the ratchet (clutch) or the over-running
+    # clutch (brake) lets go within the period, HELD or RELEASED -> FREE. Against a heavy
+    # load the car then stops in FREE as well (ratchet_lock): a second event, the plant's.
+    params = Parameters().replace(load_torque=load, damping_rate=0.9162, initial_output_speed=speed)
     plant = Plant(params, PwmCommand(period=0.05))
-    ons = np.array([0.0, 2e-6, 5e-6, 2e-3])
-    b = predict_periods(plant.tables, plant.augmented_state(), Actuator.CLUTCH, ons, 0.05, 100.0)
-    changes = [plant.clone().run_periods([PwmCommand(Actuator.CLUTCH, float(u), 0.05, 100.0)]).mode_changes
-               for u in ons]
-    released = [any(c.cause == "ratchet_release" for c in ch) for ch in changes]
-    assert any(released), "the scenario must release the ratchet for some on-time"
-    for i, rel in enumerate(released):
-        if rel:
-            assert not b.exact[i], ons[i]
-    # and what it keeps, it gets right
-    for i in np.flatnonzero(b.exact):
-        err, _ = _sequential(plant, PwmCommand(Actuator.CLUTCH, float(ons[i]), 0.05, 100.0))
+    ref = 100.0 if actuator is Actuator.CLUTCH else -100.0
+    ons = np.array([2e-6, 5e-6, 2e-5, 2e-3])
+    b = predict_periods(plant.tables, plant.augmented_state(), actuator, ons, 0.05, ref)
+    released = 0
+    for i, u in enumerate(ons.tolist()):
+        cmd = PwmCommand(actuator, u, 0.05, ref)
+        causes = [c.cause for c in plant.clone().run_periods([cmd]).mode_changes]
+        if "ratchet_lock" in causes:
+            assert not b.exact[i], (u, causes)
+            continue
+        assert b.exact[i], (u, causes)
+        released += any(c in causes for c in ("ratchet_release", "overrun_release"))
+        err, state = _sequential(plant, cmd)
         assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
+        assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-11, atol=1e-12)
+    if load == 0.0:
+        assert released >= 3, "the short pulses here release within the period"
 
 
 @pytest.mark.parametrize("machine", MACHINES)

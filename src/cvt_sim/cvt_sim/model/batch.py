@@ -26,9 +26,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .modes import N_AUG, TH2, TH3, W1, Actuator, FloatArray, Mode
-from .tables import ModeTables
+from .propagator import ModePropagator
+from .tables import ROW_Y, ROW_YD, ModeTables
 
 BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
 
 
 @dataclass(frozen=True)
@@ -53,21 +55,21 @@ def predict_periods(tables: Mapping[Mode, ModeTables], start: FloatArray, actuat
 
     The period length is taken on the nanosecond grid, as a command's is.
     """
-    if actuator is Actuator.NONE:
-        raise ValueError("actuator must be clutch or brake")
     t_on = np.asarray(on_times, dtype=float)
     m = t_on.shape[0]
     z0 = np.broadcast_to(np.asarray(start, dtype=float), (m, N_AUG))
     length = round(period * 1e9) / 1e9
-    t_on = np.clip(t_on, 0.0, length)
     exact = np.ones(m, dtype=bool)
-    if actuator is Actuator.CLUTCH:
-        exact &= z0[:, W1] > 0.0  # a flywheel at rest would stall against the ratchet
-        on_mode = Mode.ENGAGED
+    if actuator is Actuator.NONE:  # both switches off all period
+        t_on = np.zeros(m)
+        err_on, z_sw = np.zeros(m), z0.copy()
     else:
-        on_mode = Mode.BRAKED
-    err_on, z_sw, ok = _piece(tables[on_mode], z0, t_on, reference)
-    exact &= ok
+        t_on = np.clip(t_on, 0.0, length)
+        if actuator is Actuator.CLUTCH:
+            exact &= z0[:, W1] > 0.0  # a flywheel at rest would stall against the ratchet
+        on_mode = Mode.ENGAGED if actuator is Actuator.CLUTCH else Mode.BRAKED
+        err_on, z_sw, status, _ = _piece(tables[on_mode], z0, t_on, reference)
+        exact &= status == _CLEAN
     t_off = length - t_on
     delta = z_sw[:, TH2] - z_sw[:, TH3]
     tol = 1e-12 + 8 * np.finfo(float).eps * np.abs(z_sw[:, TH3])  # the plant's own settle tolerance
@@ -78,21 +80,134 @@ def predict_periods(tables: Mapping[Mode, ModeTables], start: FloatArray, actuat
     for mode, mask in ((Mode.HELD, rest & (delta > tol)), (Mode.RELEASED, rest & (delta < -tol))):
         idx = np.flatnonzero(mask)
         if idx.size:
-            e, z1, ok = _piece(tables[mode], z_sw[idx], t_off[idx], reference)
+            e, z1, ok = _off_piece(tables, mode, z_sw[idx], t_off[idx], reference)
             error_sq[idx] += e
             end[idx] = z1
             exact[idx] &= ok
     return BatchPrediction(error_sq, end, exact)
 
 
-def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float) -> tuple[FloatArray, FloatArray,
-                                                                                        BoolArray]:
-    """m pieces of one mode from states z0 (m, N_AUG) for tau (m,) [s]: (∫(y - r)², end states, no event)."""
-    m = z0.shape[0]
-    if m == 0:
-        return np.zeros(0), z0.copy(), np.ones(0, dtype=bool)
+def _off_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, tau: FloatArray,
+               reference: float) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """HELD or RELEASED for tau, and FREE after the mode's one event where it comes first
+    (the spring unwound to zero: the ratchet, or the over-running clutch, lets go)."""
+    t = tables[mode]
+    error_sq, z1, bad, piece = _piece(t, z0, tau, reference)
+    crossing = np.flatnonzero(bad == _CROSSED)
+    ok = bad == _CLEAN
+    if crossing.size == 0:
+        return error_sq, z1, ok
+    # The event's instant, from the bracket the scan found, by Newton's method on the exact g.
+    hz, a, b = piece.hz[crossing], piece.before[crossing], piece.at[crossing]
+    g, gd = hz[:, 1, :], hz[:, 2, :]
+    te = _newton(t.prop, piece.base[crossing, 1], g, piece.base[crossing, 2], gd, a, b)
+    e1, z_e, bad1, _ = _piece(t, z0[crossing], te, reference, check_end=False)
+    (target,) = {ev.target for ev in t.events}
+    z_e[:, TH2] = z_e[:, TH3]  # delta is exactly 0 in FREE, as the plant's settle makes it
+    e2, z2, bad2, _ = _piece(tables[target], z_e, tau[crossing] - te, reference)
+    error_sq[crossing] = e1 + e2
+    z1[crossing] = z2
+    ok[crossing] = (bad1 == _CLEAN) & (bad2 == _CLEAN)
+    return error_sq, z1, ok
+
+
+def _newton(prop: ModePropagator, v0: FloatArray, hv: FloatArray, d0: FloatArray, hd: FloatArray, a: FloatArray,
+            b: FloatArray) -> FloatArray:
+    """The root in [a, b] of v(t) = v0 + hv . basis(t), v(a) and v(b) of opposite signs [s].
+
+    Newton's steps on the exact v and its rate (d0 + hd . basis), kept inside the
+    shrinking bracket (else bisection), to 1e-13 s.
+    """
+    f = prop.basis_rows(a)
+    neg_a = v0 + np.einsum("mb,bm->m", hv, f) < 0.0  # the sign on the bracket's left
+    x = 0.5 * (a + b)
+    for _ in range(60):
+        f = prop.basis_rows(x)
+        v = v0 + np.einsum("mb,bm->m", hv, f)
+        vd = d0 + np.einsum("mb,bm->m", hd, f)
+        left = (v < 0.0) == neg_a
+        a = np.where(left, x, a)
+        b = np.where(left, b, x)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            newton = x - v / vd
+        inside = (newton >= a) & (newton <= b) & np.isfinite(newton)
+        x_new = np.where(inside, newton, 0.5 * (a + b))
+        done = bool(np.all((b - a <= 1e-13) | (np.abs(x_new - x) <= 1e-14)))
+        x = x_new
+        if done:
+            break
+    return x
+
+
+def threshold_on_times(tables: Mapping[Mode, ModeTables], start: FloatArray, actuator: Actuator, period: float,
+                       reference: float, *, margin: float = 0.0, scan: int = 64) -> FloatArray:
+    """The threshold rule's on-time [s] for each state of ``start`` (m, N_AUG), as
+    :func:`.control.threshold_on_time`: the first time the actuated torque reaches
+    reference + margin |reference| (clutch; brake: falls to reference - margin |reference|),
+    0 when it is already past, the whole period when it never gets there.
+
+    The same scan, then a safeguarded Newton iteration in each bracket (the torque's rate
+    is one of the tables' rows) to 1e-13 s.
+    """
+    if actuator is Actuator.NONE:
+        raise ValueError("actuator must be clutch or brake")
+    t = tables[Mode.ENGAGED if actuator is Actuator.CLUTCH else Mode.BRAKED]
     prop = t.prop
     nb = prop.n_basis
+    z = np.asarray(start, dtype=float)
+    m = z.shape[0]
+    sign = 1.0 if actuator is Actuator.CLUTCH else -1.0
+    level = reference + sign * margin * abs(reference)
+    per_row = t.op.reshape(-1, nb, N_AUG)
+    hy = z @ per_row[ROW_Y].T    # (m, nb)
+    hd = z @ per_row[ROW_YD].T
+    y0 = z @ t.full[:, ROW_Y]
+    d0 = z @ t.full[:, ROW_YD]
+    grid = period * np.arange(1, scan + 1) / scan
+    excess = sign * (y0[:, None] + hy @ prop.basis_rows(grid) - level)  # (m, scan)
+    out = np.full(m, period)
+    out[sign * (y0 - level) >= 0.0] = 0.0
+    crossed = excess >= 0.0
+    k = np.argmax(crossed, axis=1)
+    todo = np.flatnonzero(crossed[np.arange(m), k] & (out > 0.0))
+    if todo.size == 0:
+        return out
+    a = np.where(k[todo] > 0, grid[np.maximum(k[todo] - 1, 0)], 0.0)
+    b = grid[k[todo]]
+    x = _newton(prop, sign * (y0[todo] - level), sign * hy[todo], sign * d0[todo], sign * hd[todo], a, b)
+    out[todo] = x
+    return out
+
+
+_CLEAN, _CROSSED, _UNSURE = 0, 1, 2  # a piece's status: no event; g crossed zero (bracketed); maybe
+
+
+@dataclass(frozen=True)
+class _Piece:
+    """What locating a piece's first event needs (event rows only: g, dg/dt)."""
+
+    hz: FloatArray      # (m, watch rows, nb): increment coefficients of y, then g and dg/dt per event
+    base: FloatArray    # (m, watch rows): their values at the piece's start
+    before: FloatArray  # (m,): the last point with g > 0 before the first crossing [s]
+    at: FloatArray      # (m,): the first point with g <= 0 [s]
+
+
+def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
+           check_end: bool = True) -> tuple[FloatArray, FloatArray, IntArray, _Piece]:
+    """m pieces of one mode from states z0 (m, N_AUG) for tau (m,) [s].
+
+    Returns ∫(y - r)², the end states, each piece's status (_CLEAN: its event function
+    stays positive; _CROSSED: it crosses zero, first between ``before`` and ``at``;
+    _UNSURE: a dip between two points might touch zero) and the event data. A piece
+    that ends at its own event (``check_end`` False) is not judged by its last point.
+    """
+    m = z0.shape[0]
+    prop = t.prop
+    nb = prop.n_basis
+    empty = np.zeros(m)
+    if m == 0:
+        return empty, z0.copy(), np.zeros(0, dtype=np.intp), _Piece(np.zeros((0, 0, nb)), np.zeros((0, 0)),
+                                                                     empty, empty)
     unit, wunit = prop.unit_rule(float(tau.max()))
     q = unit.size
     # Every node of the rule, then the piece's end, as times from its start.
@@ -101,25 +216,46 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float) -> 
     np.multiply(tau[:, None], unit[None, :], out=times[:, 1:-1])
     times[:, -1] = tau
     fn = prop.basis_rows(times[:, 1:].ravel()).reshape(nb, m, q + 1).transpose(1, 0, 2)  # (m, nb, q + 1)
-    watch = np.empty((m, t.watch_full.shape[1], q + 2))
-    watch[:, :, 0] = z0 @ t.watch_full
-    np.matmul((z0 @ t.watch_op.T).reshape(m, -1, nb), fn, out=watch[:, :, 1:])
-    watch[:, :, 1:] += watch[:, :, :1]
+    hz = (z0 @ t.watch_op.T).reshape(m, -1, nb)
+    base = z0 @ t.watch_full
+    watch = np.empty((m, base.shape[1], q + 2))
+    watch[:, :, 0] = base
+    np.matmul(hz, fn, out=watch[:, :, 1:])
+    watch[:, :, 1:] += base[:, :, None]
     dev = watch[:, 0, 1:-1] - reference
     error_sq = (dev * dev) @ wunit * tau
     z1 = z0 + np.einsum("mjb,mb->mj", (z0 @ t.state_op.T).reshape(m, N_AUG, nb), fn[:, :, -1])
+    status = np.zeros(m, dtype=np.intp)
     if not t.events:
-        return error_sq, z1, np.ones(m, dtype=bool)
+        return error_sq, z1, status, _Piece(hz, base, empty, empty)
     g, gd = watch[:, 1::2, :], watch[:, 2::2, :]  # (m, events, points)
-    ok = np.all(g > 0.0, axis=(1, 2)) | (tau == 0.0)
-    # A minimum between two points (the rate turning from falling to rising) could touch
-    # zero unseen: bound how low g can get there, and leave the candidate if it may.
+    if not check_end:
+        g, gd, times = g[:, :, :-1], gd[:, :, :-1], times[:, :-1]
+    live = tau > 0.0
+    # The first point where some event function is <= 0 ...
+    down = np.any(g <= 0.0, axis=1)
+    first_down = np.where(down.any(axis=1), np.argmax(down, axis=1), g.shape[2])
+    # ... and the first stretch between two points where a dip (the rate turning from
+    # falling to rising) could touch zero unseen: how low g can get there is bounded.
     dip = (gd[:, :, :-1] < 0.0) & (gd[:, :, 1:] > 0.0)
+    first_dip = np.full(m, g.shape[2])
     if dip.any():
         dt = np.diff(times, axis=1)[:, None, :]
         low = np.minimum(g[:, :, :-1], g[:, :, 1:]) - dt * np.maximum(-gd[:, :, :-1], gd[:, :, 1:])
-        ok &= ~np.any(dip & (low <= 0.0), axis=(1, 2))
-    return error_sq, z1, ok
+        risky = np.any(dip & (low <= 0.0), axis=1)
+        first_dip = np.where(risky.any(axis=1), np.argmax(risky, axis=1) + 1, g.shape[2])
+    n_pts = g.shape[2]
+    crossed = live & (first_down < n_pts) & (first_down <= first_dip) & (first_down > 0)
+    if len(t.events) > 1:
+        crossed &= False  # which event comes first is the plant's to find
+    status[live & ((first_down < n_pts) | (first_dip < n_pts))] = _UNSURE
+    status[crossed] = _CROSSED
+    status[live & (first_down == 0)] = _UNSURE  # at its own boundary already
+    k = np.minimum(first_down, n_pts - 1)
+    rows = np.arange(m)
+    before = times[rows, np.maximum(k - 1, 0)]
+    at = times[rows, k]
+    return error_sq, z1, status, _Piece(hz, base, before, at)
 
 
-__all__ = ["BatchPrediction", "predict_periods"]
+__all__ = ["BatchPrediction", "predict_periods", "threshold_on_times"]

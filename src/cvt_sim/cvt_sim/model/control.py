@@ -93,18 +93,21 @@ def batch_costs(model: Plant, actuator: Actuator, period: float, reference: floa
 
 
 def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: float = 1e-12,
-                      refine: int = 16) -> tuple[float, float]:
+                      refine: int = 16, rounds: int = 100) -> tuple[float, float]:
     """Global-then-local minimum of a scalar cost on [lo, hi], every step one batch.
 
     A grid of n + 1 points, then grids of ``refine`` + 1 points on the two
-    cells around the best point so far, until a cell is narrower than ``xatol``.
+    cells around the best point so far, until a cell is narrower than ``xatol``
+    (or after ``rounds`` of them).
     """
     xs = np.linspace(lo, hi, n + 1)
     vals = cost(xs)
     i = int(np.argmin(vals))
     best_x, best_v = float(xs[i]), float(vals[i])
     step = (hi - lo) / n if n else 0.0
-    while step > xatol:
+    for _ in range(rounds):
+        if step <= xatol:
+            break
         a, b = max(best_x - step, lo), min(best_x + step, hi)
         if b <= a:
             break

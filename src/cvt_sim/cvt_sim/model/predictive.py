@@ -12,13 +12,16 @@ capacity (no pulse may wind the spring past ``max_spring_torque``: the
 search stops at the on-time that would reach it). Only u_1 is sent; the
 rest warm-starts the next solve.
 
-Predictions are the exact model's (one :class:`Plant` run per candidate),
-so ratchet releases and an emptied flywheel are in the prediction. The
-search is coordinate descent: each u_j in turn by bounded Brent over its
-interval, compared with u_j = 0 (skip the pulse, which the dwell limit
-makes worth having). A terminal cost (one more period under the threshold
-rule) keeps the plan from deferring pulses past the horizon. Each candidate is scored on the periods it affects
-only (the prefix state is cached), N(N+1)/2 period runs per pass point.
+Predictions are the exact model's, so ratchet releases and an emptied
+flywheel are in them: the candidates of one on-time are predicted together
+(:mod:`.batch`), and a candidate with a state event the batch does not
+model is run on a :class:`Plant`. The search is coordinate descent: each
+u_j in turn over its interval, by a grid and then finer grids around its
+best point (each one batch) down to ``xatol``, compared with u_j = 0 (skip
+the pulse, which the dwell limit makes worth having). A terminal cost (one
+more period under the threshold rule) keeps the plan from deferring pulses
+past the horizon. Each candidate is scored on the periods it affects only
+(the prefix state is cached).
 """
 
 from __future__ import annotations
@@ -27,11 +30,13 @@ import math
 import time
 from dataclasses import dataclass
 
-from scipy.optimize import minimize_scalar
+import numpy as np
 
+from . import roadload
+from .batch import predict_periods, threshold_on_times
 from .commands import PwmCommand
-from .control import threshold_on_time
-from .modes import Actuator
+from .control import minimize_on_grids, threshold_on_time
+from .modes import N_AUG, TOUT, W3, Actuator, FloatArray
 from .params import FieldSpec
 from .plant import Plant
 from .switching import ActuatorLimits
@@ -44,9 +49,10 @@ PREDICTIVE_FIELDS: tuple[FieldSpec, ...] = (
               read_only=True),
     FieldSpec("xatol", "s", "predictive: on-time resolution of the search", low=0.0, high=1e-3, low_inclusive=False,
               default=1e-7, read_only=True),
-    FieldSpec("max_evaluations", "", "predictive: Brent evaluations per bracket", low=1, high=1000, kind=int,
-              default=20, read_only=True),
+    FieldSpec("max_evaluations", "", "predictive: refining grids per on-time search, at most", low=1, high=1000,
+              kind=int, default=20, read_only=True),
 )
+GRID = 24  # cells of an on-time search's first grid
 
 
 @dataclass(frozen=True)
@@ -56,7 +62,7 @@ class PredictiveSettings:
     horizon: int = 2          # periods optimised together
     passes: int = 1           # coordinate-descent sweeps per solve
     xatol: float = 1e-7       # on-time resolution of the search [s] (0.2 N*m of winding at 2000 rad/s)
-    max_evaluations: int = 20  # Brent evaluations per bracket
+    max_evaluations: int = 20  # refining grids per on-time search, at most
 
     def __post_init__(self) -> None:
         for spec in PREDICTIVE_FIELDS:
@@ -161,34 +167,58 @@ class _HorizonSearch:
                                   actuator=self.acts[j])
         return min(self.limits.highest(self.period), reach)
 
+    def costs(self, start: Plant, j: int, first: FloatArray, rest: list[float]) -> FloatArray:
+        """:meth:`run`'s cost for each on-time of ``first`` in period j (``rest`` after it), in one batch.
+
+        Batched (:mod:`.batch`) where the two-piece prediction holds; a candidate with a
+        state event in one of its periods is run the sequential way.
+        """
+        m = first.size
+        tables, params, period = self.model.tables, self.model.params, self.period
+        z = np.broadcast_to(start.augmented_state(), (m, N_AUG))
+        total = np.zeros(m)
+        exact = np.ones(m, dtype=bool)
+        ons: list[FloatArray | float] = [first, *rest]
+        for i, on in enumerate(ons):
+            jj = j + i
+            b = predict_periods(tables, z, self.acts[jj], np.broadcast_to(on, (m,)), period, self.references[jj])
+            total += b.error_sq
+            exact &= b.exact
+            z = b.end
+            if params.road_load_active:  # held over each period, updated at its end (as the plant does)
+                z[:, TOUT] = [roadload.load_torque(params, float(w)) for w in z[:, W3]]
+        self.evals += m * len(ons)
+        if j + len(ons) == self.n and self.acts[-1] is not Actuator.NONE:
+            ref, act, limits = self.references[-1], self.acts[-1], self.limits
+            top = limits.highest(period)
+            u = [limits.project(min(float(x), top), period)
+                 for x in threshold_on_times(tables, z, act, period, ref, margin=0.0)]
+            b = predict_periods(tables, z, act, np.array(u), period, ref)
+            total += b.error_sq
+            exact &= b.exact
+            self.evals += m
+        for i in np.flatnonzero(~exact).tolist():
+            total[i] = self.run(start, j, [float(first[i]), *rest])[0]
+        return total
+
     def interior(self, j: int, start: Plant, rest: list[float]) -> list[tuple[float, float]]:
-        """(cost, u) of the best pulse in [min_dwell, highest] for period j, and of the highest."""
+        """(cost, u) of the best pulse in [min_dwell, highest] for period j.
+
+        A grid over the interval (its ends included), then finer grids around the best
+        point down to ``xatol``, each one batch of predictions.
+        """
         limits, settings, period = self.limits, self.settings, self.period
-        lo, hi = limits.min_dwell, self.highest(start, j)
+        lo, hi = max(limits.min_dwell, 0.0), self.highest(start, j)
         if hi <= 0.0 or hi < lo:
             return []
 
-        def cost(u: float) -> float:
-            return self.run(start, j, [u, *rest])[0]
+        def cost(us: FloatArray) -> FloatArray:
+            return self.costs(start, j, us, rest)
 
-        out = [(cost(hi), hi)]
         if hi - lo <= settings.xatol:
-            return out
-        # The minimum lies near the on-time that just reaches the reference (an
-        # exact root, cheap): search around it first, the whole interval only if
-        # the minimum sits on that bracket's edge.
-        reach = threshold_on_time(start, self.references[j], margin=0.0, period=period, actuator=self.acts[j])
-        a, b = max(lo, 0.5 * reach, 0.0), min(hi, 2.0 * max(reach, lo) + lo)
-        brackets = [(a, b), (max(lo, 0.0), hi)] if lo <= a < b <= hi and (a, b) != (lo, hi) else [(max(lo, 0.0), hi)]
-        for a, b in brackets:
-            res = minimize_scalar(cost, bounds=(a, b), method="bounded",
-                                  options={"xatol": settings.xatol, "maxiter": settings.max_evaluations})
-            x = float(res.x)
-            out.append((float(res.fun), limits.project(x, period)))
-            edge = 0.02 * (b - a)
-            if (x - a > edge or a <= lo) and (b - x > edge or b >= hi):
-                break
-        return out
+            return [(float(cost(np.array([hi]))[0]), hi)]
+        x, v = minimize_on_grids(cost, lo, hi, GRID, xatol=settings.xatol, rounds=settings.max_evaluations)
+        return [(v, limits.project(x, period))]
 
     def descend(self, plan: list[float], first: int) -> tuple[float, list[float]]:
         """Coordinate descent over periods first.. (settings.passes sweeps); (cost from first, plan)."""
