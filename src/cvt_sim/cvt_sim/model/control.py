@@ -55,18 +55,19 @@ def threshold_on_time(model: Plant, reference: float, *, margin: float = 0.01,
 
 def optimal_on_time(model: Plant, reference: float, *, period: float | None = None,
                     actuator: Actuator = Actuator.CLUTCH, grid: int = 48,
-                    max_on_time: float | None = None, xatol: float = 1e-12) -> tuple[float, float]:
+                    max_on_time: float | None = None, xatol: float = 1e-9) -> tuple[float, float]:
     """The paper's Optimization I from the model's state.
 
     The on-time in [0, max_on_time] minimising the predicted
     ||y - T||_L2 over one period. Returns (on_time [s], predicted norm
     [N*m*s^0.5]). Candidates are predicted in batches (:mod:`.batch`): the
-    grid, then finer grids around its best point down to ``xatol`` [s].
+    grid, then finer grids around its best point down to ``xatol`` [s] (1 ns
+    of on-time winds the spring by ~0.002 N*m at the paper's speeds).
     """
     period = model.command.period if period is None else period
     hi = period if max_on_time is None else min(max_on_time, period)
     costs = batch_costs(model, actuator, period, reference)
-    return minimize_on_grids(costs, 0.0, hi, grid, xatol=xatol)
+    return minimize_on_grids(costs, 0.0, hi, grid, xatol=xatol, refine=32)
 
 
 BatchCost = Callable[[FloatArray], FloatArray]
