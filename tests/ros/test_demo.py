@@ -24,7 +24,8 @@ DURATION = "4"
 
 
 def _demo(tmp: Path, name: str, *, confined: bool) -> dict[str, Any]:
-    cmd = [sys.executable, "-m", "cvt_sim.demo", "--clock", "lockstep", "--duration", DURATION, "--json",
+    cmd = [sys.executable, "-m", "cvt_sim.demo", "--clock", "lockstep", "--strategy", "threshold",
+           "--duration", DURATION, "--json",
            "--log-dir", str(tmp / name / "logs"), "--bag-dir", str(tmp / name / "bags")]
     env = dict(os.environ)
     env.pop("ROS_DOMAIN_ID", None)  # a domain of its own, as the demo picks

@@ -30,6 +30,26 @@ PHASES = (("launch", 0.0, 0.40, 600.0), ("hold", 0.40, 0.65, 100.0), ("regenerat
 DEMO_LOAD = 100.0
 
 
+@dataclass(frozen=True)
+class Machine:
+    """A machine the demo can run: model parameters over the defaults, and what to say about it."""
+
+    overrides: dict[str, float]
+    about: str
+
+
+MACHINES = {
+    # The drive-cycle spring (config/drive_cycle.yaml): the flywheel keeps its charge through the run.
+    "light-damping": Machine({"damping_rate": 0.9162},
+                             "the paper's car, flywheel and spring, with the spring's own damping (ratio 0.001, "
+                             "config/drive_cycle.yaml) in place of the paper's damper"),
+    "paper": Machine({}, "the paper's machine (Table 1). Its damper (ratio 0.06) sits across the spring: while the "
+                         "clutch slips at the flywheel's speed it dissipates most of what each pulse moves "
+                         "(about b*omega1*omega3), so the launch drains the flywheel within seconds and the later "
+                         "phases get little torque"),
+}
+
+
 @dataclass
 class Collected:
     cycles: list[Any] = field(default_factory=list)
@@ -71,6 +91,7 @@ def summarize(data: Collected, duration: float, realtime: bool = True) -> dict[s
             timing["drift_s"] = lags[1][len(lags[1]) // 2] - lags[0][len(lags[0]) // 2]
     st = data.last_state
     if st is not None:
+        timing["flywheel_state_of_charge_end"] = float(st["flywheel_state_of_charge"])
         timing.update({"overruns": int(st["overruns"]), "late_commands": int(st["late_commands"]),
                        "watchdog_trips": int(st["watchdog_trips"]), "energy_residual_J": float(st["energy_residual"])})
     return {"duration": duration, "phases": phases, "timing": timing, "cycles": len(data.cycles)}
@@ -79,7 +100,10 @@ def summarize(data: Collected, duration: float, realtime: bool = True) -> dict[s
 def print_summary(s: dict[str, Any]) -> None:
     from .bag.analyze import format_efficiency
 
-    print(f"cvt_sim demo: {s['duration']:.1f} s, {s['cycles']} periods")
+    print(f"cvt_sim demo: {s['duration']:.1f} s, {s['cycles']} periods, {s.get('strategy')} strategy, adaptive "
+          f"period")
+    if "machine" in s:
+        print(f"machine: {s['machine']}: {MACHINES[s['machine']].about}")
     print(f"{'phase':>22} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'vehicle J':>11} "
           f"{'flywheel dJ':>12} {'damper J':>11} {'eff.':>8}")
     for p in s["phases"]:
@@ -91,9 +115,10 @@ def print_summary(s: dict[str, Any]) -> None:
               f"{p['dissipated_J']:11.1f} {format_efficiency(p['efficiency']):>8}")
     print("  (N*m, J; vehicle J: work of spring and damper on the output shaft; eff.: driving, vehicle J\n"
           "   per energy drawn from flywheel and spring; braking, energy recovered per energy taken, 'net loss'\n"
-          "   when flywheel and spring lost energy while braking. The paper's damper sits across the spring:\n"
-          "   each engagement at the flywheel's slip speed dissipates most of the energy moved.)")
+          "   when flywheel and spring lost energy while braking.)")
     t = s["timing"]
+    if "flywheel_state_of_charge_end" in t:
+        print(f"flywheel: {t['flywheel_state_of_charge_end']:.0%} charged at the end")
     if t:
         pace = (f"{t.get('sim_s_per_wall_s', float('nan')):.2f} simulated s per wall s"
                 if s.get("clock") == "lockstep" else f"{t.get('rate_hz', float('nan')):.3f} Hz")
@@ -117,8 +142,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     from .model.strategy import Strategy
 
-    ap.add_argument("--strategy", choices=[m.value for m in Strategy], default="threshold",
-                    help="the controller's strategy parameter (default threshold, the paper's rule)")
+    ap.add_argument("--strategy", choices=[m.value for m in Strategy], default="optimal",
+                    help="the controller's strategy (default optimal: the paper's Optimization I each period; "
+                         "threshold is the paper's rule, which tracks the launch but barely brakes)")
+    ap.add_argument("--machine", choices=sorted(MACHINES), default="light-damping",
+                    help="light-damping (default): the paper's machine with a steel spring's own damping, whose "
+                         "flywheel keeps its charge; paper: the paper's damper, which drains it")
     ap.add_argument("--rate", type=float, default=1000.0, help="plant sample rate [Hz]")
     ap.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     ap.add_argument("--quiet", action="store_true", help="no progress line while it runs")
@@ -133,19 +162,23 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def node_commands(args: argparse.Namespace, bag: Path, readers: int) -> dict[str, list[str]]:
     sim = ["-p", "use_sim_time:=true"] if args.clock == "lockstep" else []
+    # Plant and controller share the model: the controller predicts with it.
+    model = [a for name, v in MACHINES[args.machine].overrides.items() for a in ("-p", f"{name}:={v!r}")]
     times = [a * args.duration for _, a, _, _ in PHASES]
     values = [v for _, _, _, v in PHASES]
     fmt = lambda xs: "[" + ",".join(f"{x:.6f}" for x in xs) + "]"
     return {
         "recorder": [*node_command("recorder"), "--ros-args", "-p", f"bag_directory:={bag.parent}",
                      "-p", f"name:={bag.name}"],
-        "plant": [*node_command("plant"), "--ros-args", "-p", f"clock_mode:={args.clock}",
+        "plant": [*node_command("plant"), "--ros-args", *model, "-p", f"clock_mode:={args.clock}",
                   "-p", f"publish_rate_hz:={args.rate}", "-p", f"load_torque:={DEMO_LOAD}",
                   # Time 0 once controller, this monitor (and the recorder) read the state, and
                   # in lockstep controller and setpoint node /clock: nothing is missed.
                   "-p", f"lockstep_min_subscribers:={readers}", "-p", f"realtime_min_subscribers:={readers}",
                   "-p", "lockstep_min_clock_subscribers:=2"],
-        "controller": [*node_command("controller"), "--ros-args", "-p", f"strategy:={args.strategy}", *sim],
+        # Adaptive periods: at speed the spring unwinds k*omega3 per second between pulses.
+        "controller": [*node_command("controller"), "--ros-args", *model, "-p", f"strategy:={args.strategy}",
+                       "-p", "period_mode:=adaptive", *sim],
         "setpoint": [*node_command("setpoint"), "--ros-args", "-p", "profile:=steps",
                      "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}", "-p", "value:=600.0",
                      *sim],
@@ -267,8 +300,8 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
             if recorder is not None:
                 codes["recorder"] = stop([recorder], STOP_BOUND["recorder"])[0]
     summary = summarize(mon.data, args.duration, realtime=args.clock == "realtime")
-    summary.update(clock=args.clock, strategy=args.strategy, exit_codes=codes, interrupted=stop_requested.is_set(),
-                   logs=str(logs))
+    summary.update(clock=args.clock, strategy=args.strategy, machine=args.machine, exit_codes=codes,
+                   interrupted=stop_requested.is_set(), logs=str(logs))
     if recorder is not None:
         summary["bag"] = str(bag)
         if codes["recorder"] in (0, 3):  # complete, or complete but for losses it counted
@@ -289,8 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     logs = Path(args.log_dir)
     logs.mkdir(parents=True, exist_ok=True)
     if not args.json:
-        print(f"cvt_sim demo: {args.duration:g} s simulated, {args.clock} clock, {args.strategy} strategy; "
-              f"node logs in {logs}", file=sys.stderr, flush=True)
+        print(f"cvt_sim demo: {args.duration:g} s simulated, {args.clock} clock, {args.strategy} strategy, "
+              f"{args.machine} machine; node logs in {logs}", file=sys.stderr, flush=True)
     summary = run(args, logs, env)
     if args.json:
         print(json.dumps(summary))

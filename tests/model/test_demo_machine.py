@@ -1,0 +1,59 @@
+"""The demo's scenario on its machines, in the core's closed loop: the default one tracks, the paper's drains.
+
+The same phases, load, machines and controller settings as `launch_scripts/demo`
+(cvt_sim.demo), without ROS: what the demo shows is a property of the model and
+the strategy, checked here in seconds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cvt_sim.demo import DEMO_LOAD, MACHINES, PHASES
+from cvt_sim.model import ControllerSettings, Parameters, PeriodMode, Strategy
+from cvt_sim.model.closedloop import LoopResult, run_closed_loop
+
+DURATION = 12.0  # the demo's default
+
+
+def _run(machine: str) -> LoopResult:
+    def reference(t: float) -> float:
+        return next((v for _, a, b, v in PHASES if a * DURATION <= t < b * DURATION), PHASES[-1][3])
+
+    params = Parameters().replace(load_torque=DEMO_LOAD, **MACHINES[machine].overrides)
+    settings = ControllerSettings(strategy=Strategy.OPTIMAL, period_mode=PeriodMode.ADAPTIVE)
+    return run_closed_loop(params, reference, DURATION, settings=settings)
+
+
+def _phase_errors(r: LoopResult) -> dict[str, tuple[float, float]]:
+    """(mean, RMS) of y - setpoint per phase [N*m], from 0.3 s into it (the step itself excluded)."""
+    out = {}
+    for name, a, b, v in PHASES:
+        m = (r.time >= a * DURATION + 0.3) & (r.time < b * DURATION)
+        e = r.spring_torque[m] - v
+        out[name] = (float(e.mean()), float(np.sqrt(np.mean(e * e))))
+    return out
+
+
+def test_the_default_demo_machine_tracks_every_phase_and_keeps_its_charge() -> None:
+    r = _run("light-damping")
+    for (name, _a, _b, v), (mean, rms) in zip(PHASES, _phase_errors(r).values(), strict=True):
+        assert abs(mean) <= 0.06 * abs(v), (name, mean, rms)
+        # The hold's ripple is the spring unwinding at the car's speed between pulses
+        # (k * omega3 * period, ~110 N*m per 10 ms at 11 rad/s); the others are tight.
+        assert rms <= (0.4 if name == "hold" else 0.1) * abs(v), (name, mean, rms)
+    assert r.state_of_charge[-1] > 0.7
+
+
+def test_the_papers_machine_drains_its_flywheel_in_the_launch() -> None:
+    r = _run("paper")
+    launch_end = PHASES[0][2] * DURATION
+    assert r.state_of_charge[np.searchsorted(r.time, launch_end)] < 0.02
+    hold_mean, _ = _phase_errors(r)["hold"]
+    assert hold_mean < -0.9 * PHASES[1][3]  # next to no torque left to hold with
+
+
+@pytest.mark.parametrize("machine", sorted(MACHINES))
+def test_every_demo_machine_is_a_valid_parameter_set(machine: str) -> None:
+    Parameters().replace(**MACHINES[machine].overrides)
