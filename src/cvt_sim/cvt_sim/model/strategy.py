@@ -103,6 +103,10 @@ class ControllerSettings:
         return self.adaptive.max_period * periods
 
 
+def _constant(value: float) -> Reference:
+    return lambda tau: value
+
+
 def mean_reference(reference: Reference, a: float, b: float) -> float:
     """Simpson's mean of the reference over [a, b] [N*m]."""
     return (reference(a) + 4.0 * reference(0.5 * (a + b)) + reference(b)) / 6.0
@@ -122,6 +126,14 @@ class PwmController:
 
     def reset(self) -> None:
         self.plan = None
+
+    def warm_up(self, model: Plant) -> None:
+        """Decide once for a drive and a brake from a copy of ``model``, then forget it: the first
+        real solve then pays no first-call costs (a real-time caller sizes its period by its solves)."""
+        for ref in (0.5 * model.params.max_spring_torque, -0.5 * model.params.max_spring_torque):
+            self.decide(model.clone(), _constant(ref), model.command.period)
+        self.reset()
+        self.worst_solve_time = self.last_solve_time = 0.0
 
     def choose_period(self, model: Plant, reference: float, fixed_period: float) -> float:
         s = self.settings

@@ -67,6 +67,8 @@ PREVIEW_WAIT = 5.0
 # [s] of wall time a lockstep command waits for every reader of /cvt/pwm_cmd in the graph to match.
 MATCH_WAIT = 2.0
 
+SHARES_KEPT = 100_000  # solves whose time share the exit summary reports
+
 # Every setting of the controller, each row with its range (the model's come on top).
 SETTINGS = (*CONTROLLER_FIELDS, *LIMIT_FIELDS, *PERIOD_FIELDS, *PREDICTIVE_FIELDS)
 
@@ -78,6 +80,7 @@ class ControllerNode(CvtNode):
         # A bad value stops the node naming the field and its range.
         self.ctrl = PwmController(ControllerSettings.from_parameters(self.declare_settings(SETTINGS)))
         self.model = Plant(self.params)
+        self.ctrl.warm_up(self.model)
         self.preview: Preview | None = None  # merged: the newest and up to PREVIEW_KEEP before it
         self.preview_length = 0.0  # the newest preview's span [s]
         self.waiting: tuple[StateSample, float] | None = None  # lockstep: an answer held for a preview, since
@@ -86,6 +89,7 @@ class ControllerNode(CvtNode):
         self.preview_stalled = False  # a wait timed out: none again until a preview arrives
         self.solves = 0
         self.recent_solves: list[float] = []
+        self.solve_shares: list[float] = []  # each solve's time per period it decided [-], the last SHARES_KEPT
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.previewed = 0  # solves that had a preview covering their horizon
         self.fallbacks = 0  # solves on the last setpoint message (no preview covered the sample)
@@ -323,6 +327,9 @@ class ControllerNode(CvtNode):
         self.fallbacks += source == "setpoint"
         cmd = self.ctrl.decide(model, reference, self.params.pwm_period)
         self.solves += 1
+        self.solve_shares.append(self.ctrl.last_solve_time / cmd.period)
+        if len(self.solve_shares) > 2 * SHARES_KEPT:
+            del self.solve_shares[:-SHARES_KEPT]
         # Real time: a command must be ready before its boundary (lockstep waits for
         # it), so the adaptive period stays above 2.5 times the slowest recent solve,
         # and a solve that took most of what was left is reported.
@@ -392,6 +399,10 @@ class ControllerNode(CvtNode):
                                f"{self.fallbacks} on the last setpoint message, {self.preview_waits} waited "
                                f"for a preview); "
                                f"worst solve {self.ctrl.worst_solve_time * 1e3:.2f} ms")
+        if self.solve_shares:
+            q = np.percentile(self.solve_shares[-SHARES_KEPT:], [50, 99, 100])
+            self.get_logger().info(f"solve time per period: p50 {q[0]:.4f}, p99 {q[1]:.4f}, max {q[2]:.4f} "
+                                   f"(last {min(len(self.solve_shares), SHARES_KEPT)} solves)")
 
 
 def main(args: list[str] | None = None) -> None:
