@@ -75,3 +75,33 @@ def test_a_bad_command_field_is_a_refusal_that_names_it() -> None:
     with pytest.raises(Refusal) as info:
         PwmCommand(7, 0.0, 0.05)  # type: ignore[arg-type]
     assert info.value.field == "actuator" and "2 (brake)" in info.value.allowed
+
+
+def test_joint_commands_map_duties_to_pwm_commands() -> None:
+    from cvt_sim.model.commands import command_from_joints
+
+    c = command_from_joints(["clutch"], [0.006], 0.05)
+    assert (c.actuator, c.on_time, c.period) == (Actuator.CLUTCH, pytest.approx(0.0003), 0.05)
+    c = command_from_joints(["pwm_period", "brake", "clutch"], [0.02, 0.5, 0.0], 0.05)
+    assert (c.actuator, c.on_time, c.period) == (Actuator.BRAKE, pytest.approx(0.01), 0.02)
+    c = command_from_joints(["clutch", "brake"], [0.0, 0.0], 0.05)
+    assert c.actuator is Actuator.NONE and c.on_time == 0.0
+
+
+@pytest.mark.parametrize(("names", "positions", "field", "words"), [
+    (["clutch"], [1.5], "position[clutch]", "[0, 1]"),
+    (["brake"], [float("nan")], "position[brake]", "[0, 1]"),
+    (["clutch", "brake"], [0.1, 0.2], "position", "one switch at a time"),
+    (["gearbox"], [0.1], "name", "clutch, brake, pwm_period"),
+    (["clutch", "clutch"], [0.1, 0.1], "name", "twice"),
+    (["clutch"], [], "position", "one per name"),
+    (["clutch", "pwm_period"], [0.1, -1.0], "position[pwm_period]", "allowed"),
+])
+def test_bad_joint_commands_are_refused_naming_the_field(names: list[str], positions: list[float], field: str,
+                                                         words: str) -> None:
+    from cvt_sim.model.commands import command_from_joints
+    from cvt_sim.model.refusal import Refusal
+
+    with pytest.raises(Refusal) as err:
+        command_from_joints(names, positions, 0.05)
+    assert err.value.field == field and words in str(err.value), str(err.value)

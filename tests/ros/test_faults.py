@@ -243,10 +243,13 @@ def test_setpoint_flood_at_10_khz_does_not_hold_the_loop_back(nodes: Nodes, prob
                                                               monkeypatch: pytest.MonkeyPatch) -> None:
     # Over UDP (plant, controller, flooder). Over Fast DDS's shared-memory transport
     # the flood at times stalls delivery on the control path for 250-350 ms, in
-    # either direction, about 3.7 s into the run: about one run in six failed here
-    # (with the earlier reliable readers too), 0 of 32 over UDP. The plant published on time and
-    # the controller answered at once: the delay was in delivery (see the README).
+    # either direction, about 3.7 s into the run. The plant published on time and
+    # the controller answered at once: the delay was in delivery. rmw_fastrtps takes
+    # the transport from FASTDDS_BUILTIN_TRANSPORTS only with a discovery range
+    # other than LOCALHOST, which picks its own transports, shared memory among them
+    # (docs/reliability.md, "A reader that receives nothing").
     monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
     nodes.start("controller")
     nodes.start("plant", "-p", "publish_rate_hz:=200.0")
     assert _driven(probe, 600.0, 5)

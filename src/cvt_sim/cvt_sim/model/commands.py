@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from .modes import Actuator
@@ -69,3 +70,55 @@ class PwmCommand:
     @property
     def duty(self) -> float:
         return self.on_time / self.period
+
+
+# The joints of a command given as joint positions (sensor_msgs/JointState, the message
+# ros2_control's topic-based hardware interfaces publish): each switch's duty over the
+# period in [0, 1], and optionally the period itself [s].
+SWITCH_JOINTS = {"clutch": Actuator.CLUTCH, "brake": Actuator.BRAKE}
+PERIOD_JOINT = "pwm_period"
+
+
+def command_from_joints(names: Sequence[str], positions: Sequence[float], default_period: float) -> PwmCommand:
+    """The command a joint-command message asks for: ``names`` among 'clutch', 'brake' and
+    'pwm_period', ``positions`` the duty of each switch in [0, 1] (at most one above 0;
+    none: both released) and the period [s] (default ``default_period``).
+
+    A bad message raises a :class:`Refusal` naming the field (``name``,
+    ``position[<joint>]``) and what is allowed.
+    """
+    names, positions = list(names), list(positions)
+    allowed_names = ", ".join([*SWITCH_JOINTS, PERIOD_JOINT])
+    if len(names) != len(positions) or not names:
+        raise Refusal(RefusalKind.VALUE, "position", len(positions), f"one position per name ({len(names)} names)",
+                      f"position has {len(positions)} values for {len(names)} names: allowed one per name, "
+                      f"names among {allowed_names}")
+    values: dict[str, float] = {}
+    for name, value in zip(names, positions, strict=True):
+        if name not in SWITCH_JOINTS and name != PERIOD_JOINT:
+            raise Refusal(RefusalKind.VALUE, "name", name, allowed_names,
+                          f"name {name!r} is not a command joint: allowed {allowed_names}")
+        if name in values:
+            raise Refusal(RefusalKind.VALUE, "name", name, "each joint once", f"name {name!r} appears twice")
+        values[name] = value
+    period = values.get(PERIOD_JOINT, default_period)
+    try:
+        period = FIELD_BY_NAME["pwm_period"].check(period)
+    except Refusal as exc:
+        raise Refusal(RefusalKind.VALUE, f"position[{PERIOD_JOINT}]", exc.value, exc.allowed,
+                      f"position[{PERIOD_JOINT}] = {exc.value!r} is out of range: allowed {exc.allowed} [s]") from None
+    on = []
+    for name, actuator in SWITCH_JOINTS.items():
+        duty = values.get(name, 0.0)
+        if isinstance(duty, bool) or not isinstance(duty, (int, float)) or not math.isfinite(duty) \
+                or not 0.0 <= duty <= 1.0:
+            raise Refusal(RefusalKind.VALUE, f"position[{name}]", duty, "[0, 1] (duty over the period)")
+        if duty > 0.0:
+            on.append((actuator, duty))
+    if len(on) > 1:
+        raise Refusal(RefusalKind.VALUE, "position", [d for _, d in on], "a duty above 0 for one switch at most",
+                      "position: clutch and brake both have a duty above 0: allowed one switch at a time")
+    if not on:
+        return PwmCommand(Actuator.NONE, 0.0, period)
+    actuator, duty = on[0]
+    return PwmCommand(actuator, min(duty * period, period), period)

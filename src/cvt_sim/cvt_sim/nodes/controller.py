@@ -49,6 +49,7 @@ from std_msgs.msg import Float64
 from cvt_sim_interfaces.msg import PlantState, TorquePreview
 from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
+from ..health import Status, judge
 from ..model import Plant, PwmCommand
 from ..model.params import FIELDS
 from ..model.predictive import PREDICTIVE_FIELDS
@@ -57,6 +58,7 @@ from ..model.strategy import CONTROLLER_FIELDS, ControllerSettings, PwmControlle
 from ..model.switching import LIMIT_FIELDS, PERIOD_FIELDS
 from ..wire.convert import StateSample, Wire, stamp_ns, state_sample
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, ros_time, run_node, take_queued
+from .diagnostics import DiagnosticsPublisher
 from .qos import COMMAND_QOS, LATEST_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
 from .ready import ReadyMarker
 
@@ -122,10 +124,23 @@ class ControllerNode(CvtNode):
             self.create_timer(0.05, self.check_wait, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.refuse_unknown_overrides()
+        self.reported_solves = 0
+        self.diagnostics = DiagnosticsPublisher(self, self.health)
         s = self.ctrl.settings
         period = (f"adaptive period [{s.adaptive.min_period:g}, {s.adaptive.max_period:g}] s" if s.adapts
                   else f"period {self.params.pwm_period:g} s")
         self.get_logger().info(f"controller: {s.strategy.value} strategy, {period}, min dwell {s.limits.min_dwell:g} s")
+
+    def health(self) -> Status:
+        """The last second's solves against their periods (cvt_sim.health)."""
+        new = self.solves - self.reported_solves
+        self.reported_solves = self.solves
+        shares = self.solve_shares[-new:] if new else []
+        figures = {"solve_share_max": max(shares) if shares else 0.0}
+        shown = {"strategy": self.ctrl.settings.strategy.value, "solves_last_second": new,
+                 "solve_share_p50": float(np.median(shares)) if shares else 0.0, "period_s": self.current.period,
+                 "worst_solve_ms": self.ctrl.worst_solve_time * 1e3, "solves": self.solves}
+        return judge("controller", figures, shown)
 
     def on_set_parameters(self, params: list[Parameter]) -> Any:
         """strategy and threshold_margin may change while running; the rest is read-only (rclpy refuses it)."""

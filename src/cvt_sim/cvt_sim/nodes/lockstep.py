@@ -84,7 +84,7 @@ class LockstepClock:
         assert clock is not None
         t0 = time.monotonic()
         next_log = 5.0  # [s] of wall time waited: then every 30 s
-        while node.running and not (node.count_publishers("/cvt/pwm_cmd") > 0
+        while node.running and not (node.command_publishers() > 0
                                     and node.streams.state.get_subscription_count() >= need
                                     and clock.get_subscription_count() >= need_clock
                                     and node.streams.all_ready(node)):
@@ -94,7 +94,7 @@ class LockstepClock:
                 s = node.streams
                 node.get_logger().info(
                     f"lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd: "
-                    f"{node.count_publishers('/cvt/pwm_cmd')} command publishers, "
+                    f"{node.command_publishers()} command publishers, "
                     f"{s.state.get_subscription_count()} of {need} readers of /cvt/state, "
                     f"{clock.get_subscription_count()} of {need_clock} of /clock; announced readers not ready: "
                     f"{', '.join(sorted(waiting_for(node))) or 'none'}; every reader in the graph matched: "
@@ -131,7 +131,8 @@ class LockstepClock:
         sub = self.node.commands
         self.node.get_logger().warning(
             f"lockstep: no command for period {period} in {waited:.0f} s of wall time (simulated time stands "
-            f"still); {sub.get_publisher_count()} command publishers matched to this reader. A controller that "
+            f"still); {sub.get_publisher_count() + self.node.joint_commands.get_publisher_count()} command publishers "
+            "matched to this node's readers. A controller that "
             "is stopped, or that receives no /cvt/state (see 'A reader that receives nothing' in "
             "docs/reliability.md), looks like this")
 

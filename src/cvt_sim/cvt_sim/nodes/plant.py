@@ -3,7 +3,9 @@
 Publishes ``/cvt/joint_states`` (sensor_msgs/JointState), ``/cvt/spring_torque``
 (std_msgs/Float64) and ``/cvt/state`` (cvt_sim_interfaces/PlantState) at
 ``publish_rate_hz``, and ``/cvt/cycle`` (CycleReport) at each period's end;
-takes ``/cvt/pwm_cmd`` (PwmCommand) from the next period boundary on; serves
+takes ``/cvt/pwm_cmd`` (PwmCommand), or the same as switch duties in
+``/cvt/joint_commands`` (sensor_msgs/JointState, joints ``clutch``, ``brake``
+and optionally ``pwm_period``), from the next period boundary on; serves
 ``/cvt/reset`` (std_srvs/Trigger).
 
 JointState joints ``flywheel``, ``spring_input``, ``output``: positions
@@ -28,6 +30,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -44,7 +47,9 @@ from cvt_sim_interfaces.msg import CycleReport, PlantState
 from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
 from ..claim import ClaimVerdict, CommandClaim, same_gid
+from ..health import Deltas, Status, judge
 from ..model import Plant, PwmCommand, roadload
+from ..model.commands import command_from_joints
 from ..model.faults import FAULT_FIELDS, CommandGate, Faults, FaultSettings
 from ..model.modes import W3
 from ..model.params import FIELDS, FieldSpec
@@ -52,6 +57,7 @@ from ..model.refusal import Refusal, RefusalKind
 from ..timing import OverloadPolicy
 from ..wire.convert import Wire, command_from_msg, stamp_ns
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, run_node
+from .diagnostics import DiagnosticsPublisher
 from .qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_STREAM_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
 from .ready import waiting_for
 
@@ -183,9 +189,12 @@ class PlantNode(CvtNode):
         self.command_node: Node = Node(f"{self.get_name()}_commands", namespace=self.get_namespace(),
                                        context=self.context, use_global_arguments=False,
                                        start_parameter_services=False) if self.lockstep else self
+        qos = COMMAND_QOS if self.lockstep else REALTIME_CONTROL_QOS
         self.commands = self.command_node.create_subscription(
-            PwmCommandMsg, self.resolve_topic_name("/cvt/pwm_cmd"), self.on_command,
-            COMMAND_QOS if self.lockstep else REALTIME_CONTROL_QOS)
+            PwmCommandMsg, self.resolve_topic_name("/cvt/pwm_cmd"), self.on_command, qos)
+        # The same commands in a standard message, for controllers without our interfaces.
+        self.joint_commands = self.command_node.create_subscription(
+            JointState, self.resolve_topic_name("/cvt/joint_commands"), self.on_joint_command, qos)
         self.claim = CommandClaim()
         self.alive_checked = 0.0  # when the command publishers were last looked up [monotonic s]
         self.create_service(Trigger, "/cvt/reset", self.on_reset)
@@ -198,6 +207,8 @@ class PlantNode(CvtNode):
         from .realtime import RealtimeClock
 
         self.clock: LockstepClock | RealtimeClock = LockstepClock(self) if self.lockstep else RealtimeClock(self)
+        self.deltas = Deltas()
+        self.diagnostics = DiagnosticsPublisher(self, self.health)
         self.get_logger().info(
             f"plant: {self.clock_mode} clock, {rate:g} Hz samples, period {self.params.pwm_period:g} s, "
             f"watchdog {self.timeout_periods} periods")
@@ -205,10 +216,18 @@ class PlantNode(CvtNode):
 
     # -- inputs ------------------------------------------------------------------
     def on_command(self, msg: PwmCommandMsg, info: MessageInfo) -> None:
+        self._take_command(msg, info, lambda: command_from_msg(msg))
+
+    def on_joint_command(self, msg: JointState, info: MessageInfo) -> None:
+        """/cvt/joint_commands: the switches' duties as joint positions (cvt_sim.model.commands)."""
+        self._take_command(msg, info, lambda: command_from_joints(msg.name, msg.position, self.params.pwm_period))
+
+    def _take_command(self, msg: Any, info: MessageInfo, convert: Callable[[], PwmCommand]) -> None:
+        """Either command topic: the claim, the command's own checks, its stamp, then the clock."""
         if not self.claimed(info):
             return
         try:
-            cmd = command_from_msg(msg)
+            cmd = convert()
             if self.lockstep and cmd.period_ns < self.sample_ns:
                 # Every period must hold a sample: the controller answers each period's first.
                 raise Refusal(RefusalKind.VALUE, "period", cmd.period,
@@ -247,7 +266,8 @@ class PlantNode(CvtNode):
         if gid is not None and self.claim.holder is not None and gid != self.claim.holder \
                 and time.monotonic() - self.alive_checked > 0.2:  # a graph query per refusal would cost
             self.alive_checked = time.monotonic()
-            alive = [bytes(i.endpoint_gid) for i in self.get_publishers_info_by_topic(self.commands.topic_name)]
+            alive = [bytes(i.endpoint_gid) for sub in (self.commands, self.joint_commands)
+                     for i in self.get_publishers_info_by_topic(sub.topic_name)]
         with self.cond:
             now, _start, period = self.clock.position()
             verdict = self.claim.admit(gid, now, self.timeout_periods * period, alive)
@@ -263,11 +283,16 @@ class PlantNode(CvtNode):
             self.get_logger().info(f"command claim {verdict.value}: {self.publisher_name(gid)} commands the plant")
         return True
 
+    def command_publishers(self) -> int:
+        """Publishers in the graph on either command topic."""
+        return sum(self.count_publishers(sub.topic_name) for sub in (self.commands, self.joint_commands))
+
     def publisher_name(self, gid: bytes | None) -> str:
         """The node that owns a command publisher, as the graph names it."""
         if gid is None:
             return "a publisher"
-        for i in self.get_publishers_info_by_topic(self.commands.topic_name):
+        for i in [*self.get_publishers_info_by_topic(self.commands.topic_name),
+                  *self.get_publishers_info_by_topic(self.joint_commands.topic_name)]:
             if same_gid(bytes(i.endpoint_gid), gid) and not i.node_name.startswith("_NODE_NAME_UNKNOWN"):
                 return f"{i.node_namespace.rstrip('/')}/{i.node_name}"
         return f"publisher {gid.hex()[:16]} (its node not yet named in the graph)"
@@ -337,6 +362,30 @@ class PlantNode(CvtNode):
         for pub in self.streams.all():
             ok &= pub.wait_for_all_acked(Duration(nanoseconds=max(int((end - time.monotonic()) * 1e9), 0)))
         return ok
+
+    def health(self) -> Status:
+        """The last second: rate held, CPU per sample, overruns, commands refused, the watchdog (cvt_sim.health)."""
+        c = self.counters
+        d = self.deltas
+        samples = d.new("samples", self.clock.published_samples)
+        cpu = d.new("cpu", time.process_time())
+        interval = self.sample_ns / 1e9
+        per_sample = cpu / samples if samples else 0.0
+        figures = {
+            "overloaded": float(c.overloaded), "watchdog_active": float(c.watchdog_active),
+            "cpu_per_sample_share": per_sample / interval if not self.lockstep else 0.0,
+            "overrun_share": d.new("overruns", c.overruns) / samples if samples else 0.0,
+            "new_refused_commands": d.new("refused", c.refused_commands),
+            "new_foreign_commands": d.new("foreign", c.foreign_commands),
+            "new_dropped_commands": d.new("dropped", c.dropped_commands),
+            "new_late_commands": d.new("late", c.late_commands),
+        }
+        shown = {"clock_mode": self.clock_mode, "publish_rate_hz": c.publish_rate, "samples_last_second": samples,
+                 "cpu_per_sample_us": per_sample * 1e6, "samples_published": self.clock.published_samples,
+                 "overruns": c.overruns, "late_commands": c.late_commands, "refused_commands": c.refused_commands,
+                 "foreign_commands": c.foreign_commands, "dropped_commands": c.dropped_commands,
+                 "watchdog_trips": c.watchdog_trips}
+        return judge("plant", figures, shown)
 
     def fail(self, code: int) -> None:
         """End the process with ``code`` (run_node sees ``finished``)."""

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import fnmatch
 import importlib
+import shutil
 import threading
 import time
 from datetime import datetime
@@ -35,8 +36,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ..bag.losses import SequenceTracker
 from ..bag.writer import BagStats, BagWriter
+from ..health import Deltas, Status, judge
 from ..model.params import FieldSpec
 from .base import CvtNode, RateLimitedLog, run_node, take_queued
+from .diagnostics import DiagnosticsPublisher
 from .ready import ReadyMarker
 
 _NS_MAX = {"sec": 2147483647, "nsec": 4294967295}
@@ -143,6 +146,23 @@ class RecorderNode(CvtNode):
         self.create_timer(s["discovery_interval_s"], self.discover)
         self.taker = threading.Thread(target=self._take_loop, name="recorder-take", daemon=True)
         self.taker.start()
+        self.deltas = Deltas()
+        self.diagnostics = DiagnosticsPublisher(self, self.health)
+
+    def health(self) -> Status:
+        """Messages written and lost, disk space left, a silent plant (cvt_sim.health)."""
+        with self.lock:
+            written = self.bag.stats.message_count
+            lost = self.losses.total
+        try:
+            free_mb = shutil.disk_usage(self.bag.directory).free / 1e6
+        except OSError:
+            free_mb = 0.0
+        figures = {"write_failed": float(self.exit_code == 1), "streams_silent": float(self.blackout_logged),
+                   "disk_free_mb": free_mb, "new_lost_messages": self.deltas.new("lost", lost)}
+        shown = {"messages_written": written, "messages_last_second": self.deltas.new("written", written),
+                 "lost_messages": lost, "bag": str(self.bag.directory)}
+        return judge("recorder", figures, shown)
 
     def _plant_streams(self) -> list[Any]:
         """The subscriptions to the plant's sample streams (and /clock where a plant publishes it)."""
