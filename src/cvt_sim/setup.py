@@ -17,7 +17,7 @@ setup(
         ("share/" + PACKAGE + "/launch", glob("launch/*.launch.py")),
         ("share/" + PACKAGE + "/scenarios", glob("scenarios/*")),
     ],
-    package_data={PACKAGE: ["py.typed", "data/*"]},
+    package_data={PACKAGE: ["py.typed", "data/*"], PACKAGE + ".viewing": ["*.json"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="cvt_sim developers",

@@ -98,7 +98,7 @@ LATCHED_WAIT = 5.0
 
 SETTINGS: tuple[FieldSpec, ...] = (
     FieldSpec("topics", "", "topic patterns to record (fnmatch); every matching topic, also later ones",
-              kind=list, default=["/cvt/*", "/clock"], read_only=True),
+              kind=list, default=["/cvt/*", "/clock", "/diagnostics"], read_only=True),
     FieldSpec("bag_directory", "", "where bags go", kind=str, default="bags", read_only=True),
     FieldSpec("name", "", "bag name; empty: cvt_<date>_<time>", kind=str, default="", read_only=True),
     FieldSpec("discovery_interval_s", "s", "how often new topics are looked for", low=0.0, high=10.0,
