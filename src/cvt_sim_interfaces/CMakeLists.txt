@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PlantState.msg"
   "msg/CycleReport.msg"
   "msg/TorquePreview.msg"
+  "srv/SimControl.srv"
   DEPENDENCIES builtin_interfaces std_msgs
 )
 

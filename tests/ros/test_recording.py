@@ -252,7 +252,13 @@ def test_hard_kill_leaves_a_readable_bag(nodes: Nodes, probe: Probe, tmp_path: P
         assert reader.message_count >= n_state - 2
 
 
-def test_resimulating_a_lockstep_recording_is_identical(nodes: Nodes, probe: Probe, tmp_path: Path) -> None:
+def test_resimulating_a_lockstep_recording_is_identical(nodes: Nodes, probe: Probe, tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    # Its nodes over UDP: over Fast DDS's shared memory, about one run in sixty on one
+    # core had controller and recorder matched yet receiving nothing ("A reader that
+    # receives nothing" in docs/reliability.md; the recorder's detector is tested apart).
+    monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
     nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=lock")
     nodes.start("controller", "-p", "use_sim_time:=true")
     assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)

@@ -110,6 +110,12 @@ class LockstepClock:
         while node.running:
             with self.cond:
                 plant = node.plant
+                # Paused (or a step or run-until used up): wait for /cvt/sim_control.
+                while node.running and not node.sim_control.may_start(plant.period_start):
+                    self.cond.wait(0.05)
+                    plant = node.plant
+                if not node.running:
+                    return
                 if plant.period_index > delay_periods:
                     waited_from, next_warn = time.monotonic(), STALL_WARN
                     while node.running and not self.queue:

@@ -45,6 +45,7 @@ from std_srvs.srv import Trigger
 
 from cvt_sim_interfaces.msg import CycleReport, PlantState
 from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
+from cvt_sim_interfaces.srv import SimControl as SimControlSrv
 
 from ..claim import ClaimVerdict, CommandClaim, same_gid
 from ..health import Deltas, Status, judge
@@ -54,6 +55,7 @@ from ..model.faults import FAULT_FIELDS, CommandGate, Faults, FaultSettings
 from ..model.modes import W3
 from ..model.params import FIELDS, FieldSpec
 from ..model.refusal import Refusal, RefusalKind
+from ..simtime import SimControl
 from ..timing import OverloadPolicy
 from ..wire.convert import Wire, command_from_msg, stamp_ns
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, run_node
@@ -199,6 +201,8 @@ class PlantNode(CvtNode):
         self.alive_checked = 0.0  # when the command publishers were last looked up [monotonic s]
         self.create_service(Trigger, "/cvt/reset", self.on_reset)
         self.create_service(Trigger, "/cvt/release_command_claim", self.on_release_claim)
+        self.sim_control = SimControl()
+        self.create_service(SimControlSrv, "/cvt/sim_control", self.on_sim_control)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         # Stamps = epoch (integer ns) + exact simulated time (integer ns): no float rounding.
         self.epoch_ns = 0 if self.lockstep else self.get_clock().now().nanoseconds
@@ -306,6 +310,23 @@ class PlantNode(CvtNode):
         self.get_logger().info(response.message)
         return response
 
+    def on_sim_control(self, request: SimControlSrv.Request, response: SimControlSrv.Response) -> Any:
+        """Pause, step N periods, run until a time, run: lockstep only (real time follows the wall clock)."""
+        with self.cond:
+            now = self.plant.period_start if self.lockstep else 0.0
+            if not self.lockstep:
+                ok, text = False, "simulated-time control needs clock_mode lockstep (real time follows the wall clock)"
+            else:
+                ok, text = self.sim_control.command(request.command, request.periods, request.time, now)
+                self.cond.notify_all()
+            response.success, response.message = ok, text
+            response.state, response.sim_time = self.sim_control.state.value, now
+        if ok:
+            self.get_logger().info(f"sim control: {text}")
+        else:  # rclpy's logger keeps one severity per call site
+            self.get_logger().warning(f"sim control refused: {text}")
+        return response
+
     def on_set_parameters(self, params: list[Parameter[Any]]) -> Any:
         try:
             mine = checked_changes(SETTINGS, params)
@@ -380,7 +401,8 @@ class PlantNode(CvtNode):
             "new_dropped_commands": d.new("dropped", c.dropped_commands),
             "new_late_commands": d.new("late", c.late_commands),
         }
-        shown = {"clock_mode": self.clock_mode, "publish_rate_hz": c.publish_rate, "samples_last_second": samples,
+        shown = {"clock_mode": self.clock_mode, "sim_state": self.sim_control.state.value,
+                 "publish_rate_hz": c.publish_rate, "samples_last_second": samples,
                  "cpu_per_sample_us": per_sample * 1e6, "samples_published": self.clock.published_samples,
                  "overruns": c.overruns, "late_commands": c.late_commands, "refused_commands": c.refused_commands,
                  "foreign_commands": c.foreign_commands, "dropped_commands": c.dropped_commands,
