@@ -1,9 +1,9 @@
 """Headroom: the demo's real-time loop on one core beside a CPU hog, against the same loop unconfined.
 
 The demo's loop (plant at 1 kHz in real time, controller, setpoint node and
-recorder, as processes; the threshold rule on the paper's machine, so that it
-measures the data path, not the controller's compute, which bench_solve
-does) runs for --duration simulated seconds twice in the same session:
+recorder, as processes; the threshold rule at the fixed 50 ms period on the
+paper's machine, so that it measures the data path, not the controller's
+compute or its 10 ms adaptive periods, which bench_solve measures) runs for --duration simulated seconds twice in the same session:
 
 - unconfined, on every core;
 - with every process confined to core 0 (``taskset -c 0``) and a CPU hog (a
@@ -39,7 +39,7 @@ def demo(duration: float, tmp: Path, name: str, *, confined: bool) -> dict[str, 
     # The data path's headroom: the paper's rule on the paper's machine, whose controller costs
     # next to nothing (the controller's own compute is bench_solve's).
     cmd = [sys.executable, "-m", "cvt_sim.demo", "--duration", str(duration), "--json", "--strategy", "threshold",
-           "--machine", "paper",
+           "--machine", "paper", "--period-mode", "fixed",
            "--log-dir", str(tmp / name / "logs"), "--bag-dir", str(tmp / name / "bags")]
     env = dict(os.environ)
     env.pop("ROS_DOMAIN_ID", None)

@@ -100,8 +100,8 @@ def summarize(data: Collected, duration: float, realtime: bool = True) -> dict[s
 def print_summary(s: dict[str, Any]) -> None:
     from .bag.analyze import format_efficiency
 
-    print(f"cvt_sim demo: {s['duration']:.1f} s, {s['cycles']} periods, {s.get('strategy')} strategy, adaptive "
-          f"period")
+    print(f"cvt_sim demo: {s['duration']:.1f} s, {s['cycles']} periods, {s.get('strategy')} strategy, "
+          f"{s.get('period_mode')} period")
     if "machine" in s:
         print(f"machine: {s['machine']}: {MACHINES[s['machine']].about}")
     print(f"{'phase':>22} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'vehicle J':>11} "
@@ -145,6 +145,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--strategy", choices=[m.value for m in Strategy], default="optimal",
                     help="the controller's strategy (default optimal: the paper's Optimization I each period; "
                          "threshold is the paper's rule, which tracks the launch but barely brakes)")
+    ap.add_argument("--period-mode", choices=("adaptive", "fixed", "auto"), default="adaptive",
+                    help="the controller's period_mode (default adaptive: 10-50 ms periods, shorter at speed; "
+                         "fixed: pwm_period, 50 ms)")
     ap.add_argument("--machine", choices=sorted(MACHINES), default="light-damping",
                     help="light-damping (default): the paper's machine with a steel spring's own damping, whose "
                          "flywheel keeps its charge; paper: the paper's damper, which drains it")
@@ -178,7 +181,7 @@ def node_commands(args: argparse.Namespace, bag: Path, readers: int) -> dict[str
                   "-p", "lockstep_min_clock_subscribers:=2"],
         # Adaptive periods: at speed the spring unwinds k*omega3 per second between pulses.
         "controller": [*node_command("controller"), "--ros-args", *model, "-p", f"strategy:={args.strategy}",
-                       "-p", "period_mode:=adaptive", *sim],
+                       "-p", f"period_mode:={args.period_mode}", *sim],
         "setpoint": [*node_command("setpoint"), "--ros-args", "-p", "profile:=steps",
                      "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}", "-p", "value:=600.0",
                      *sim],
@@ -300,7 +303,8 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
             if recorder is not None:
                 codes["recorder"] = stop([recorder], STOP_BOUND["recorder"])[0]
     summary = summarize(mon.data, args.duration, realtime=args.clock == "realtime")
-    summary.update(clock=args.clock, strategy=args.strategy, machine=args.machine, exit_codes=codes,
+    summary.update(clock=args.clock, strategy=args.strategy, machine=args.machine, period_mode=args.period_mode,
+                   exit_codes=codes,
                    interrupted=stop_requested.is_set(), logs=str(logs))
     if recorder is not None:
         summary["bag"] = str(bag)
