@@ -3,7 +3,8 @@
 The demo's loop (plant at 1 kHz in real time, controller, setpoint node and
 recorder, as processes; the threshold rule at the fixed 50 ms period on the
 paper's machine, so that it measures the data path, not the controller's
-compute or its 10 ms adaptive periods, which bench_solve measures) runs for --duration simulated seconds twice in the same session:
+compute or its 10 ms adaptive periods, which bench_solve measures) runs for
+--duration simulated seconds twice in the same session:
 
 - unconfined, on every core;
 - with every process confined to core 0 (``taskset -c 0``) and a CPU hog (a
