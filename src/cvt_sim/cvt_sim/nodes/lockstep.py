@@ -156,15 +156,19 @@ class LockstepClock:
         node = self.node
         s = node.streams
         assert s.clock is not None
+        # The live fields once per period: commands (and their refusals) are taken on this
+        # thread between periods, so nothing they count changes while a period goes out.
+        with self.cond:
+            live = node.counters.live()
+        finish = node.wire.finish_state
+        send = self._send
         for i in range(len(m.times_ns)):
-            with self.cond:
-                if gen != self.gen or not node.running:
-                    return  # reset while it went out: the rest is of the run before
-                live = node.counters.live()
-            self._send(s.joint, m.joint_states[i])
-            self._send(s.torque, m.spring_torque[i])
-            self._send(s.state, node.wire.finish_state(m.state[i], *live))
-            self._send(s.clock, m.clock[i])
+            if gen != self.gen or not node.running:
+                return  # reset while it went out (gen is bumped under the lock): the rest is of the run before
+            send(s.joint, m.joint_states[i])
+            send(s.torque, m.spring_torque[i])
+            send(s.state, finish(m.state[i], *live))
+            send(s.clock, m.clock[i])
             self.published_samples += 1
             if rtf > 0:
                 lag = wall0 + m.times_ns[i] / 1e9 / rtf - time.monotonic()
