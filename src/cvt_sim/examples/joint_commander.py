@@ -5,10 +5,13 @@ and, every 50 ms, sends the clutch's duty on /cvt/joint_commands: a pulse
 while the torque is below the target, none above it (a crude bang-bang rule).
 """
 
+import signal
+import threading
+
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 TARGET = 600.0  # spring torque to hold [N*m]
@@ -36,15 +39,17 @@ class JointCommander(Node):
 
 
 def main() -> None:
-    rclpy.init()
+    # Ctrl-C sets a flag and the loop ends between callbacks: rclpy's own handler would
+    # shut the context down under a message being taken (a RuntimeError, exit 1).
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.set())
     node = JointCommander()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    while not stop.is_set():
+        rclpy.spin_once(node, timeout_sec=0.1)
+    node.destroy_node()
+    rclpy.try_shutdown()
 
 
 if __name__ == "__main__":
