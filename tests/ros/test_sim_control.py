@@ -58,7 +58,14 @@ def test_lockstep_time_pauses_steps_and_runs_until_a_time(nodes: Nodes, probe: P
     assert probe.spin_until(lambda: len(probe.cycles) >= n + 10, 20.0)
 
 
-def test_real_time_refuses_simulated_time_control(nodes: Nodes, probe: Probe) -> None:
+def test_real_time_refuses_simulated_time_control(nodes: Nodes, probe: Probe,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    # Its plant over UDP. Over shared memory, 2 of 14 repeated runs got no response to any
+    # request while the plant ran (its callback never ran): a plant started right after the
+    # module's previous one, with this probe alive across both, is the pattern of "A reader
+    # that receives nothing" in docs/reliability.md.
+    monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
     nodes.start("plant", "-p", "publish_rate_hz:=50.0")
     client = probe.node.create_client(SimControl, "/cvt/sim_control")
     assert client.wait_for_service(timeout_sec=10.0)
