@@ -13,6 +13,16 @@ from nodes_harness import Nodes, Probe  # noqa: E402
 from cvt_sim_interfaces.srv import SimControl  # noqa: E402
 
 
+def over_udp(monkeypatch: pytest.MonkeyPatch) -> None:
+    """This module's nodes over UDP. Over shared memory, repeated runs on one core went
+    silent: 2 of 14 real-time runs got no response to any request (the plant's callback
+    never ran), 1 of 14 lockstep runs had controller and probe receive nothing after the
+    first period. A plant started right after the module's previous one, with the probe
+    alive across both, is the pattern of "A reader that receives nothing" (docs/reliability.md)."""
+    monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+
+
 def _request(probe: Probe, client: Any, command: int, periods: int = 0, time: float = 0.0) -> Any:
     return probe.call(client, SimControl.Request(command=command, periods=periods, time=time))
 
@@ -23,7 +33,9 @@ def _still(probe: Probe, seconds: float = 1.0) -> int:
     return len(probe.cycles)
 
 
-def test_lockstep_time_pauses_steps_and_runs_until_a_time(nodes: Nodes, probe: Probe) -> None:
+def test_lockstep_time_pauses_steps_and_runs_until_a_time(nodes: Nodes, probe: Probe,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    over_udp(monkeypatch)
     nodes.start("controller", "-p", "use_sim_time:=true")
     assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)
     probe.publish_setpoint(600.0, 0.3)
@@ -60,12 +72,7 @@ def test_lockstep_time_pauses_steps_and_runs_until_a_time(nodes: Nodes, probe: P
 
 def test_real_time_refuses_simulated_time_control(nodes: Nodes, probe: Probe,
                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    # Its plant over UDP. Over shared memory, 2 of 14 repeated runs got no response to any
-    # request while the plant ran (its callback never ran): a plant started right after the
-    # module's previous one, with this probe alive across both, is the pattern of "A reader
-    # that receives nothing" in docs/reliability.md.
-    monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    over_udp(monkeypatch)
     nodes.start("plant", "-p", "publish_rate_hz:=50.0")
     client = probe.node.create_client(SimControl, "/cvt/sim_control")
     assert client.wait_for_service(timeout_sec=10.0)
