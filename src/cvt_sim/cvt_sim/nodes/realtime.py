@@ -253,6 +253,11 @@ class RealtimeClock:
         """
         self.wall0 = time.monotonic() + LEAD
         self.node.epoch_ns = self.node.get_clock().now().nanoseconds + round(LEAD * 1e9)
+        # A command that came between a reset and this new origin was stamped against the
+        # old one: forget it and its stamp, or the first command of the new run is refused
+        # as out of order (and the watchdog releases the switches for three periods).
+        self.node.gate.reset()
+        self.next_command = None
         self.reset_wall = False
         self.started = True
         self.monitor.restart(time.monotonic(), time.process_time())
