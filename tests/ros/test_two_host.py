@@ -135,8 +135,10 @@ def test_with_5ms_delay_and_packet_loss_the_loop_still_tracks(hosts: TwoHosts, l
     # From the 35th driven period. Twice in a full suite (identical runs: mean 642.5
     # from period 10) periods 1 and 2 after the reset ran no command: the load rolled
     # the output back meanwhile, and the spring overshot to 710 N*m and settled by
-    # period 31. Whether the commands were lost or not answered was not found; the
-    # test alone passed 32 of 32 times.
+    # period 31. The likely cause, found later in the lossless test's log and fixed: a
+    # command stamped against the old time origin passed the stamp gate between the
+    # reset and the new origin, and the new run's first command was refused as out of
+    # order (RealtimeClock._start_wall now resets the gate).
     skip = 35
     mean = _steady_mean(hosts, 40, skip=skip)
     # Every period from there on, whatever it ran: a period under the watchdog runs no
