@@ -31,6 +31,14 @@ from cvt_sim_interfaces.msg import CycleReport, PlantState  # noqa: E402
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
+def over_udp(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Nodes started from here on talk over UDP, not Fast DDS's shared memory ("A reader that
+    receives nothing" in docs/reliability.md). rmw_fastrtps takes FASTDDS_BUILTIN_TRANSPORTS
+    only with a discovery range other than LOCALHOST, which picks its own transports."""
+    monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+
+
 def exe(name: str) -> str:
     from ament_index_python.packages import get_package_prefix
 

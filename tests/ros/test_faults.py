@@ -23,7 +23,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
 from mcap.stream_reader import StreamReader  # noqa: E402
-from nodes_harness import Nodes, Probe, exe  # noqa: E402
+from nodes_harness import Nodes, Probe, exe, over_udp  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from cvt_sim.nodes.base import ros_time as stamp_from_ns  # noqa: E402
@@ -244,12 +244,8 @@ def test_setpoint_flood_at_10_khz_does_not_hold_the_loop_back(nodes: Nodes, prob
     # Over UDP (plant, controller, flooder). Over Fast DDS's shared-memory transport
     # the flood at times stalls delivery on the control path for 250-350 ms, in
     # either direction, about 3.7 s into the run. The plant published on time and
-    # the controller answered at once: the delay was in delivery. rmw_fastrtps takes
-    # the transport from FASTDDS_BUILTIN_TRANSPORTS only with a discovery range
-    # other than LOCALHOST, which picks its own transports, shared memory among them
-    # (docs/reliability.md, "A reader that receives nothing").
-    monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    # the controller answered at once: the delay was in delivery.
+    over_udp(monkeypatch)
     nodes.start("controller")
     nodes.start("plant", "-p", "publish_rate_hz:=200.0")
     assert _driven(probe, 600.0, 5)

@@ -26,7 +26,7 @@ rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launc
 
 from mcap.reader import make_reader  # noqa: E402
 from mcap.stream_reader import StreamReader  # noqa: E402
-from nodes_harness import Nodes, Probe, exe  # noqa: E402
+from nodes_harness import Nodes, Probe, exe, over_udp  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
@@ -257,8 +257,7 @@ def test_resimulating_a_lockstep_recording_is_identical(nodes: Nodes, probe: Pro
     # Its nodes over UDP: over Fast DDS's shared memory, about one run in sixty on one
     # core had controller and recorder matched yet receiving nothing ("A reader that
     # receives nothing" in docs/reliability.md; the recorder's detector is tested apart).
-    monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    over_udp(monkeypatch)
     nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=lock")
     nodes.start("controller", "-p", "use_sim_time:=true")
     assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)

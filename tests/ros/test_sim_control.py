@@ -8,19 +8,9 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
-from nodes_harness import Nodes, Probe  # noqa: E402
+from nodes_harness import Nodes, Probe, over_udp  # noqa: E402
 
 from cvt_sim_interfaces.srv import SimControl  # noqa: E402
-
-
-def over_udp(monkeypatch: pytest.MonkeyPatch) -> None:
-    """This module's nodes over UDP. Over shared memory, repeated runs on one core went
-    silent: 2 of 14 real-time runs got no response to any request (the plant's callback
-    never ran), 1 of 14 lockstep runs had controller and probe receive nothing after the
-    first period. A plant started right after the module's previous one, with the probe
-    alive across both, is the pattern of "A reader that receives nothing" (docs/reliability.md)."""
-    monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
 
 
 def _request(probe: Probe, client: Any, command: int, periods: int = 0, time: float = 0.0) -> Any:
@@ -35,6 +25,11 @@ def _still(probe: Probe, seconds: float = 1.0) -> int:
 
 def test_lockstep_time_pauses_steps_and_runs_until_a_time(nodes: Nodes, probe: Probe,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    # Over UDP, as the next test: over shared memory, repeated runs on one core went silent.
+    # 2 of 14 real-time runs got no response to any request (the plant's callback never
+    # ran), 1 of 14 lockstep runs had controller and probe receive nothing after the first
+    # period: a plant started right after the module's previous one, with the probe alive
+    # across both.
     over_udp(monkeypatch)
     nodes.start("controller", "-p", "use_sim_time:=true")
     assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)
