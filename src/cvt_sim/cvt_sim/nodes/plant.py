@@ -270,8 +270,7 @@ class PlantNode(CvtNode):
         if gid is not None and self.claim.holder is not None and gid != self.claim.holder \
                 and time.monotonic() - self.alive_checked > 0.2:  # a graph query per refusal would cost
             self.alive_checked = time.monotonic()
-            alive = [bytes(i.endpoint_gid) for sub in (self.commands, self.joint_commands)
-                     for i in self.get_publishers_info_by_topic(sub.topic_name)]
+            alive = [bytes(i.endpoint_gid) for i in self.command_publisher_infos()]
         with self.cond:
             now, _start, period = self.clock.position()
             verdict = self.claim.admit(gid, now, self.timeout_periods * period, alive)
@@ -291,12 +290,16 @@ class PlantNode(CvtNode):
         """Publishers in the graph on either command topic."""
         return sum(self.count_publishers(sub.topic_name) for sub in (self.commands, self.joint_commands))
 
+    def command_publisher_infos(self) -> list[Any]:
+        """The graph's endpoint info of every publisher on either command topic (one claim covers both)."""
+        return [i for sub in (self.commands, self.joint_commands)
+                for i in self.get_publishers_info_by_topic(sub.topic_name)]
+
     def publisher_name(self, gid: bytes | None) -> str:
         """The node that owns a command publisher, as the graph names it."""
         if gid is None:
             return "a publisher"
-        for i in [*self.get_publishers_info_by_topic(self.commands.topic_name),
-                  *self.get_publishers_info_by_topic(self.joint_commands.topic_name)]:
+        for i in self.command_publisher_infos():
             if same_gid(bytes(i.endpoint_gid), gid) and not i.node_name.startswith("_NODE_NAME_UNKNOWN"):
                 return f"{i.node_namespace.rstrip('/')}/{i.node_name}"
         return f"publisher {gid.hex()[:16]} (its node not yet named in the graph)"
