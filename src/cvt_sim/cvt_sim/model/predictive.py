@@ -145,12 +145,16 @@ class _HorizonSearch:
         and the plan keeps deferring pulses past its end.
         """
         p = end.clone()
-        ref, act, period, limits = self.references[-1], self.acts[-1], self.period, self.limits
-        u = threshold_on_time(p, ref, margin=0.0, period=period, actuator=act)
-        u = limits.project(min(u, limits.highest(period)), period)
+        ref, act, period = self.references[-1], self.acts[-1], self.period
+        u = self.tail_on_time(threshold_on_time(p, ref, margin=0.0, period=period, actuator=act))
         self.evals += 1
         rep = p.run_periods([PwmCommand(act, u, period, ref)]).periods[0]
         return float(rep.tracking_error ** 2)
+
+    def tail_on_time(self, reach: float) -> float:
+        """The terminal period's on-time from the threshold rule's ``reach`` [s], within the limits."""
+        limits, period = self.limits, self.period
+        return limits.project(min(reach, limits.highest(period)), period)
 
     def highest(self, start: Plant, j: int) -> float:
         """Longest on-time worth searching in period j: the limits, and a torque bound.
@@ -189,10 +193,8 @@ class _HorizonSearch:
                 z[:, TOUT] = [roadload.load_torque(params, float(w)) for w in z[:, W3]]
         self.evals += m * len(ons)
         if j + len(ons) == self.n and self.acts[-1] is not Actuator.NONE:
-            ref, act, limits = self.references[-1], self.acts[-1], self.limits
-            top = limits.highest(period)
-            u = [limits.project(min(float(x), top), period)
-                 for x in threshold_on_times(tables, z, act, period, ref, margin=0.0)]
+            ref, act = self.references[-1], self.acts[-1]
+            u = [self.tail_on_time(float(x)) for x in threshold_on_times(tables, z, act, period, ref, margin=0.0)]
             b = predict_periods(tables, z, act, np.array(u), period, ref)
             total += b.error_sq
             exact &= b.exact
