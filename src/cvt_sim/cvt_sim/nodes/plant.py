@@ -28,6 +28,8 @@ one go (:class:`cvt_sim.wire.convert.Wire`); the clocks only publish them:
 from __future__ import annotations
 
 import math
+import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -58,6 +60,7 @@ from ..model.refusal import Refusal, RefusalKind
 from ..simtime import SimControl
 from ..timing import OverloadPolicy
 from ..wire.convert import Wire, command_from_msg, stamp_ns
+from . import publication
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, run_node
 from .diagnostics import DiagnosticsPublisher
 from .qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_STREAM_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
@@ -215,7 +218,8 @@ class PlantNode(CvtNode):
         self.diagnostics = DiagnosticsPublisher(self, self.health)
         self.get_logger().info(
             f"plant: {self.clock_mode} clock, {rate:g} Hz samples, period {self.params.pwm_period:g} s, "
-            f"watchdog {self.timeout_periods} periods")
+            f"watchdog {self.timeout_periods} periods, Fast DDS publication mode "
+            f"{os.environ.get(publication.ENV, 'default')}")
         self.clock.start()
 
     # -- inputs ------------------------------------------------------------------
@@ -437,6 +441,7 @@ class PlantNode(CvtNode):
 
 
 def main(args: list[str] | None = None) -> None:
+    publication.choose(sys.argv if args is None else args)
     run_node(PlantNode, "plant", args)
 
 
