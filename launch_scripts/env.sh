@@ -5,10 +5,11 @@
 # the caller already chose otherwise.
 
 _cvt_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-_cvt_venv="${CVT_SIM_VENV:-$_cvt_root/.venv}"
+# shellcheck disable=SC1091
+source "$_cvt_root/launch_scripts/distro.sh" || return 2 2>/dev/null || exit 2
 
-if [ ! -x "$_cvt_venv/bin/python" ] || [ ! -f "$_cvt_root/ros2_ws/install/setup.bash" ]; then
-    echo "cvt_sim: not set up yet; run $_cvt_root/launch_scripts/setup" >&2
+if [ ! -x "$_cvt_venv/bin/python" ] || [ ! -f "$_cvt_install/setup.bash" ]; then
+    echo "cvt_sim: not set up yet for $_cvt_distro; run $_cvt_root/launch_scripts/setup" >&2
     return 1 2>/dev/null || exit 1
 fi
 
@@ -22,11 +23,12 @@ fi
 # colcon's setup files tolerate unset variables only without `set -u`.
 _cvt_had_u=0; case $- in *u*) _cvt_had_u=1; set +u;; esac
 # shellcheck disable=SC1091
-source "$_cvt_root/ros2_ws/install/setup.bash"
+source "$_cvt_install/setup.bash"
 [ "$_cvt_had_u" = 1 ] && set -u
 # colcon does not chain the venv (it has no local_setup), so add it back.
 case ":$AMENT_PREFIX_PATH:" in *":$_cvt_venv:"*) ;; *) export AMENT_PREFIX_PATH="$AMENT_PREFIX_PATH:$_cvt_venv";; esac
-export PATH="$_cvt_root/ros2_ws/install/cvt_sim/lib/cvt_sim:$PATH"
+export PATH="$_cvt_install/cvt_sim/lib/cvt_sim:$PATH"
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 export CVT_SIM_ROOT="$_cvt_root"
-unset _cvt_root _cvt_venv _cvt_had_u
+export CVT_SIM_DISTRO="$_cvt_distro"
+unset _cvt_root _cvt_venv _cvt_had_u _cvt_distro _cvt_suffix _cvt_install _cvt_build _cvt_ros_reqs _cvt_constraints
