@@ -31,6 +31,12 @@ from cvt_sim_interfaces.msg import CycleReport, PlantState  # noqa: E402
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
+# rclpy gives the publisher's GID with a message from Kilted on (Jazzy's 7.x does not): the command claim needs it.
+GID_IN_MESSAGE_INFO = "publisher_gid" in getattr(getattr(rclpy.subscription, "MessageInfo", None),
+                                                 "__annotations__", {})
+NO_CLAIM_WARNING = "the one-commander claim needs ROS 2 Kilted or newer"
+
+
 def over_udp(monkeypatch: pytest.MonkeyPatch) -> None:
     """Nodes started from here on talk over UDP, not Fast DDS's shared memory ("A reader that
     receives nothing" in docs/reliability.md). rmw_fastrtps takes FASTDDS_BUILTIN_TRANSPORTS
@@ -110,6 +116,7 @@ class Probe:
     def __init__(self, name: str) -> None:
         self.node = Node(name)
         self.states: list[Any] = []
+        self.last_raw_state = b""
         self.cycles: list[Any] = []
         # The state raw, and everything queued taken at each wake-up: one executor round per
         # sample fell behind at 1 kHz on one core (the writer's history then moved on without it).
@@ -123,6 +130,7 @@ class Probe:
 
     def _on_state(self, data: bytes) -> None:
         self.states.append(deserialize_message(data, PlantState))
+        self.last_raw_state = data  # as DDS delivered it (padded to 4 bytes)
         for got, _ in take_queued(self.state_sub):
             self.states.append(deserialize_message(got, PlantState))
 
@@ -172,3 +180,14 @@ class Probe:
 
     def close(self) -> None:
         self.node.destroy_node()
+
+
+def start_lockstep_loop(nodes: Nodes, probe: Probe, setpoint: float = 600.0) -> None:
+    """A lockstep plant at 200 Hz samples and its controller on simulated time, with a setpoint
+    published once the controller reads it; returns once the plant is started (the services'
+    tests wait for its first periods themselves)."""
+    nodes.start("controller", "-p", "use_sim_time:=true")
+    assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)
+    probe.publish_setpoint(setpoint, 0.3)
+    nodes.start("plant", "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=200.0",
+                "-p", "lockstep_min_subscribers:=2")

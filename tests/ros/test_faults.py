@@ -23,7 +23,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
 from mcap.stream_reader import StreamReader  # noqa: E402
-from nodes_harness import Nodes, Probe, exe, over_udp  # noqa: E402
+from nodes_harness import GID_IN_MESSAGE_INFO, NO_CLAIM_WARNING, Nodes, Probe, exe, over_udp  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from cvt_sim.nodes.base import ros_time as stamp_from_ns  # noqa: E402
@@ -176,6 +176,10 @@ def test_one_commander_at_a_time(nodes: Nodes, probe: Probe) -> None:
         probe.publish_setpoint(ref_a)
         other.publish(Float64(data=-300.0))
 
+    if not GID_IN_MESSAGE_INFO:  # Jazzy: no claim, but a plant that says so
+        assert probe.spin_until(lambda: both() or NO_CLAIM_WARNING in nodes.log("plant"), 30.0), \
+            nodes.log("plant")[-2000:]
+        return
     since = len(probe.cycles)
     t0 = time.monotonic()
     assert probe.spin_until(lambda: both() or (probe.states and probe.states[-1].foreign_commands >= 20), 60.0)

@@ -19,7 +19,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
-from nodes_harness import Nodes, Probe  # noqa: E402
+from nodes_harness import GID_IN_MESSAGE_INFO, NO_CLAIM_WARNING, Nodes, Probe  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from cvt_sim.nodes.base import ros_time  # noqa: E402
@@ -61,10 +61,14 @@ def test_a_node_with_standard_messages_only_drives_the_plant(nodes: Nodes, probe
         cmd.header.stamp = ros_time(probe.node.get_clock().now().nanoseconds)
         other.publish(cmd)
         probe.spin_until(lambda: False, 0.1)
-    assert probe.spin_until(lambda: probe.states[-1].foreign_commands >= foreign + 10, 10.0), \
-        (probe.states[-1].foreign_commands, foreign)
-    assert probe.states[-1].refused_commands == refused
-    assert "holds the command claim" in nodes.log("plant")
+    if GID_IN_MESSAGE_INFO:
+        assert probe.spin_until(lambda: probe.states[-1].foreign_commands >= foreign + 10, 10.0), \
+            (probe.states[-1].foreign_commands, foreign)
+        assert probe.states[-1].refused_commands == refused
+        assert "holds the command claim" in nodes.log("plant")
+    else:  # Jazzy: no claim; the bad duty reaches the checks at once, and the plant says why
+        assert probe.spin_until(lambda: probe.states[-1].refused_commands > refused, 10.0)
+        assert probe.spin_until(lambda: NO_CLAIM_WARNING in nodes.log("plant"), 10.0), nodes.log("plant")[-2000:]
     # The example gone, the watchdog releases the clutch after its 3 periods.
     p = nodes.procs.pop("example")
     os.killpg(p.pid, signal.SIGINT)

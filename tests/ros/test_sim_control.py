@@ -8,8 +8,9 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
-from nodes_harness import Nodes, Probe, over_udp  # noqa: E402
+from nodes_harness import Nodes, Probe, over_udp, start_lockstep_loop  # noqa: E402
 
+from cvt_sim_interfaces.msg import PlantState  # noqa: E402
 from cvt_sim_interfaces.srv import SimControl  # noqa: E402
 
 
@@ -31,11 +32,7 @@ def test_lockstep_time_pauses_steps_and_runs_until_a_time(nodes: Nodes, probe: P
     # period: a plant started right after the module's previous one, with the probe alive
     # across both.
     over_udp(monkeypatch)
-    nodes.start("controller", "-p", "use_sim_time:=true")
-    assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)
-    probe.publish_setpoint(600.0, 0.3)
-    nodes.start("plant", "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=200.0",
-                "-p", "lockstep_min_subscribers:=2")
+    start_lockstep_loop(nodes, probe)
     client = probe.node.create_client(SimControl, "/cvt/sim_control")
     assert client.wait_for_service(timeout_sec=10.0)
     assert probe.spin_until(lambda: len(probe.cycles) >= 5, 30.0)
@@ -43,11 +40,14 @@ def test_lockstep_time_pauses_steps_and_runs_until_a_time(nodes: Nodes, probe: P
     assert r.success and r.state == "paused", r.message
     settled = _still(probe)
     assert _still(probe) == settled, "simulated time moved while paused"
+    # PlantState says what the samples ran under (a pause shows in no sample: none go out).
+    assert probe.states[0].sim_state == PlantState.SIM_RUNNING and probe.states[0].lifecycle_state == 3
     # Step 7 periods: exactly 7 more reports, then still.
     r = _request(probe, client, SimControl.Request.STEP, periods=7)
     assert r.success and r.state == "stepping", r.message
     assert probe.spin_until(lambda: len(probe.cycles) >= settled + 7, 20.0)
     assert _still(probe) == settled + 7
+    assert probe.states[-1].sim_state == PlantState.SIM_STEPPING
     # Run until a time: it stops at the first period boundary at or past it.
     end = probe.cycles[-1].period_start + probe.cycles[-1].period
     target = end + 0.5
@@ -57,6 +57,7 @@ def test_lockstep_time_pauses_steps_and_runs_until_a_time(nodes: Nodes, probe: P
     n = _still(probe)
     last = probe.cycles[-1]
     assert n == len(probe.cycles) and last.period_start < target <= last.period_start + last.period + 1e-9
+    assert probe.states[-1].sim_state == PlantState.SIM_RUNNING_UNTIL
     # Bad requests are refused with the field named; run resumes.
     r = _request(probe, client, SimControl.Request.STEP, periods=0)
     assert not r.success and "periods = 0" in r.message

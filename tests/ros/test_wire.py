@@ -37,12 +37,12 @@ def test_every_sample_message_reads_back_with_rclpy(period: tuple) -> None:
         assert js.effort[1] == run.samples.spring_torque[i]
         stamp = 1_797_000_000_123_456_789 + int(run.times_ns[i])
         assert js.header.stamp.sec * 10**9 + js.header.stamp.nanosec == stamp
-        live = (True, 2, 3, 4, 5, 6, 7, False, 1000.0)
+        live = (True, 2, 3, 4, 5, 6, 7, False, 1000.0, PlantState.SIM_STEPPING, 3)
         st = deserialize_message(wire.finish_state(m.state[i], *live), PlantState)
         assert (st.period_index, st.mode, st.flywheel_angle, st.energy_residual) == (
             0, int(run.samples.mode[i]), x[0], run.residual[i])
-        assert (st.watchdog_active, st.watchdog_trips, st.dropped_commands, st.foreign_commands, st.publish_rate) == (
-            True, 2, 6, 7, 1000.0)
+        assert (st.watchdog_active, st.watchdog_trips, st.dropped_commands, st.foreign_commands, st.publish_rate,
+                st.sim_state, st.lifecycle_state) == (True, 2, 6, 7, 1000.0, PlantState.SIM_STEPPING, 3)
         clock = deserialize_message(m.clock[i], Clock)
         assert clock.clock.sec * 10**9 + clock.clock.nanosec == stamp
     cr = deserialize_message(m.cycle, CycleReport)
@@ -102,3 +102,12 @@ def test_the_state_head_is_the_sample_fields(period: tuple) -> None:
     assert wire.state_head(b"\x00\x00\x00\x00" + data[4:]) is None  # big endian: not this layout
     with pytest.raises(ValueError, match="wire order"):
         wire.plant_state.picker("period_index", "header.stamp.sec")
+
+
+def test_a_state_padded_as_a_fast_dds_reader_receives_it_reads_back(period: tuple) -> None:
+    """Fast DDS pads every payload to a multiple of 4 bytes; other sizes are another message version."""
+    wire, _run, m = period
+    data = wire.finish_state(m.state[3], *([0] * len(wire.live_fields)))
+    padded = data + bytes(-len(data) % 4)
+    assert wire.state_record(padded) is not None and wire.state_head(padded) == wire.state_head(data)
+    assert wire.state_record(padded + bytes(4)) is None and wire.state_record(data[:-4]) is None

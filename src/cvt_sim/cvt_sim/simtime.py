@@ -15,6 +15,10 @@ class SimState(enum.Enum):
     RUNNING_UNTIL = "running_until"  # until a simulated time, then paused
 
 
+# PlantState.sim_state's constants (SIM_*), by state.
+SIM_STATE_CODES = {SimState.RUNNING: 0, SimState.PAUSED: 1, SimState.STEPPING: 2, SimState.RUNNING_UNTIL: 3}
+
+
 class SimCommand(enum.IntEnum):
     """cvt_sim_interfaces/srv/SimControl's command constants."""
 
@@ -68,4 +72,4 @@ class SimControl:
         return False
 
 
-__all__ = ["SimCommand", "SimControl", "SimState"]
+__all__ = ["SIM_STATE_CODES", "SimCommand", "SimControl", "SimState"]

@@ -7,6 +7,11 @@ uint8 MODE_BRAKED=3     # brake on: spring input held
 uint8 MODE_RELEASED=4   # brake off, delta < 0: the over-running clutch drives the flywheel
 uint8 MODE_STALLED=5    # clutch on with the flywheel at rest against the ratchet
 
+uint8 SIM_RUNNING=0        # sim_state: lockstep runs freely (always, in real time)
+uint8 SIM_PAUSED=1         # /cvt/sim_control paused it
+uint8 SIM_STEPPING=2       # stepping a number of periods, then paused
+uint8 SIM_RUNNING_UNTIL=3  # running until a simulated time, then paused
+
 std_msgs/Header header          # stamp: the exact simulated time of this sample
 uint8 mode                      # one of MODE_*
 uint64 period_index             # PWM period this sample lies in (0 = first)
@@ -41,3 +46,5 @@ uint64 dropped_commands         # commands lost to fault injection (fault_drop_p
 uint64 foreign_commands         # commands refused: another publisher holds the command claim
 bool overloaded                 # the plant cannot hold its sample rate in real time (see overload_policy)
 float64 publish_rate            # samples published per simulated second now [Hz] (publish_rate_hz, or less after a degrade)
+uint8 sim_state                 # SIM_*: lockstep's simulated-time control (/cvt/sim_control)
+uint8 lifecycle_state           # the plant's lifecycle state, as lifecycle_msgs/State ids: 2 inactive, 3 active

@@ -82,20 +82,35 @@ class CvtNode(Node):
         """Stop background threads; called before the node is destroyed, the context still up."""
 
     # -- parameters ------------------------------------------------------------------
-    def declare_settings(self, table: Iterable[FieldSpec], defaults: dict[str, Any] | None = None) -> dict[str, Any]:
+    def declare_settings(self, table: Iterable[FieldSpec], defaults: dict[str, Any] | None = None, *,
+                         errors: list[str] | None = None) -> dict[str, Any]:
         """Declare every row of ``table``; the checked values by name.
 
         A value given at start (a parameter file, ``-p``) that the row refuses
-        stops the node with the row's message (run_node exits 2).
+        stops the node with the row's message (run_node exits 2), or, with
+        ``errors``, is noted there and the row declared with its default (a
+        lifecycle node refuses to configure instead).
         """
         given = self._parameter_overrides  # rclpy has no public view of the overrides
         out: dict[str, Any] = {}
         for spec in table:
             default = (defaults or {}).get(spec.name, spec.default)
             value = given[spec.name].value if spec.name in given else default
-            out[spec.name] = spec.check(value)
+            try:
+                out[spec.name] = spec.check(value)
+            except ValueError as exc:
+                if errors is None:
+                    raise
+                errors.append(str(exc))
+                out[spec.name] = spec.check(default)
+                self.declare_parameter(spec.name, out[spec.name], descriptor(spec), ignore_override=True)
+                continue
             self.declare_parameter(spec.name, spec.check(default), descriptor(spec))
         return out
+
+    def current_settings(self, table: Iterable[FieldSpec]) -> dict[str, Any]:
+        """The checked values of ``table``'s (declared) rows as the node holds them now."""
+        return {spec.name: spec.check(self.get_parameter(spec.name).value) for spec in table}
 
     def declare_model(self) -> Parameters:
         """The model's fields (FIELDS) as parameters, the parameter file's values as defaults."""

@@ -59,6 +59,9 @@ class LockstepClock:
     def command(self, cmd: PwmCommand) -> None:
         self.queue.append(cmd)
 
+    def activated(self) -> None:
+        """Active again (lifecycle): the loop waits on node.active itself."""
+
     def dropped(self) -> None:
         self.queue.append(None)  # the period still runs, with the last command
         self.cond.notify_all()
@@ -110,8 +113,9 @@ class LockstepClock:
         while node.running:
             with self.cond:
                 plant = node.plant
-                # Paused (or a step or run-until used up): wait for /cvt/sim_control.
-                while node.running and not node.sim_control.may_start(plant.period_start):
+                # Inactive (lifecycle), or paused (or a step or run-until used up): wait for
+                # activation or /cvt/sim_control.
+                while node.running and not (node.active and node.sim_control.may_start(plant.period_start)):
                     self.cond.wait(0.05)
                     plant = node.plant
                 if not node.running:
@@ -159,7 +163,7 @@ class LockstepClock:
         # The live fields once per period: commands (and their refusals) are taken on this
         # thread between periods, so nothing they count changes while a period goes out.
         with self.cond:
-            live = node.counters.live()
+            live = node.live()
         finish = node.wire.finish_state
         send = self._send
         for i in range(len(m.times_ns)):

@@ -38,8 +38,13 @@ from typing import TYPE_CHECKING, Any
 
 import rclpy
 import yaml
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
+from rclpy.service import Service
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
@@ -51,13 +56,13 @@ from cvt_sim_interfaces.srv import SimControl as SimControlSrv
 
 from ..claim import ClaimVerdict, CommandClaim, same_gid
 from ..health import Deltas, Status, judge
-from ..model import Plant, PwmCommand, roadload
+from ..model import Actuator, Plant, PwmCommand, roadload
 from ..model.commands import command_from_joints
 from ..model.faults import FAULT_FIELDS, CommandGate, Faults, FaultSettings
 from ..model.modes import W3
-from ..model.params import FIELDS, FieldSpec
+from ..model.params import FIELDS, FieldSpec, Parameters
 from ..model.refusal import Refusal, RefusalKind
-from ..simtime import SimControl
+from ..simtime import SIM_STATE_CODES, SimControl
 from ..timing import OverloadPolicy
 from ..wire.convert import Wire, command_from_msg, stamp_ns
 from . import publication
@@ -98,7 +103,11 @@ SETTINGS: tuple[FieldSpec, ...] = (
     FieldSpec("command_timeout_periods", "periods", "watchdog: release both switches after this many periods "
               "without a command", low=1, high=1_000_000, kind=int, default=3),
 )
+AUTOSTART = FieldSpec("autostart", "", "configure and activate at start; false: start unconfigured, for a "
+                      "lifecycle manager (ros2 lifecycle set /plant configure)", kind=bool, default=True,
+                      read_only=True)
 EXIT_OVERLOAD = 3
+LIFECYCLE_INACTIVE, LIFECYCLE_ACTIVE = 2, 3  # lifecycle_msgs/State.PRIMARY_STATE_*
 
 
 @dataclass
@@ -114,6 +123,8 @@ class Counters:
     foreign_commands: int = 0
     overloaded: bool = False
     publish_rate: float = 0.0
+    sim_state: int = 0        # PlantState.SIM_*
+    lifecycle_state: int = 2  # lifecycle_msgs/State: 2 inactive, 3 active
     names: tuple[str, ...] = field(default=(), repr=False)
 
     def live(self) -> tuple[Any, ...]:
@@ -163,13 +174,103 @@ class Streams:
         return ", ".join(sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in subs)) or "nobody"
 
 
-class PlantNode(CvtNode):
+class PlantNode(CvtNode, LifecycleNode):
+    """The plant as a managed (lifecycle) node.
+
+    - construct: every parameter declared (``ros2 param`` works while unconfigured);
+    - configure: the parameters checked and loaded, publishers, subscriptions and
+      services made, the plant at simulated time 0; nothing published but the
+      parameters;
+    - activate: the clock starts (the first time) and commands are taken;
+    - deactivate: both switches released from the next period boundary; real time goes
+      on publishing with commands refused, lockstep holds simulated time there
+      (commands wait in order);
+    - cleanup: the clock stopped and everything configure made destroyed;
+    - shutdown: the process ends (exit 0).
+
+    With ``autostart`` (the default) it configures and activates itself at start.
+    """
+
     def __init__(self) -> None:
         super().__init__("plant")
-        self.params = self.declare_model()
-        s = self.declare_settings(SETTINGS)
-        self.faults = Faults(FaultSettings.from_parameters(self.declare_settings(FAULT_FIELDS)))
-        self.refuse_unknown_overrides()
+        self.running = False   # the clock's threads run while this is set
+        self.active = False
+        self.before: list[Any] = []  # the node's entities before configure: cleanup destroys the rest
+        self.configured = False
+        self.clock_started = False
+        self.failure = ""           # why the last configure failed
+        self.cond = threading.Condition()
+        self.log = RateLimitedLog(self)
+        # Checked by configure: a bad start-up value makes it fail (autostart: exit 2).
+        self.startup_errors: list[str] = []
+        self.declare_settings(FIELDS, Parameters().as_dict(), errors=self.startup_errors)
+        self.declare_settings((*SETTINGS, AUTOSTART), errors=self.startup_errors)
+        self.declare_settings(FAULT_FIELDS, errors=self.startup_errors)
+        try:
+            self.refuse_unknown_overrides()
+        except ValueError as exc:
+            self.startup_errors.append(str(exc))
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.before = self._entities()  # the node's own (parameter and lifecycle services): kept by cleanup
+        if self.get_parameter(AUTOSTART.name).value:
+            if self.trigger_configure() is not TransitionCallbackReturn.SUCCESS:
+                raise ValueError(self.failure)
+            self.trigger_activate()
+        else:
+            self.get_logger().info("plant: unconfigured; waiting for a lifecycle manager "
+                                   "(ros2 lifecycle set /plant configure, then activate)")
+
+    # -- lifecycle transitions -------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            if self.startup_errors:
+                raise ValueError("; ".join(self.startup_errors))
+            self._configure()
+        except ValueError as exc:
+            self.failure = str(exc)
+            self._cleanup()
+            if not self.get_parameter(AUTOSTART.name).value:  # autostart: run_node prints it and exits 2
+                self.get_logger().error(f"configure failed: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        with self.cond:
+            self.active = True
+            self.clock.activated()
+            self.cond.notify_all()
+        if not self.clock_started:
+            self.clock_started = True
+            self.clock.start()
+        else:
+            self.get_logger().info("plant: active again; commands are taken")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        with self.cond:
+            self.active = False
+            if not self.lockstep:  # lockstep holds simulated time instead: nothing to release
+                self.clock.command(PwmCommand(Actuator.NONE, 0.0, self.plant.command.period))
+            self.cond.notify_all()
+        self.get_logger().info("plant: inactive; both switches released from the next period boundary" +
+                               (", simulated time held there" if self.lockstep else ", commands refused"))
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_clock()
+        self._cleanup()
+        self.get_logger().info("plant: cleaned up (unconfigured)")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.finished.set()  # run_node stops the clock and exits 0
+        return TransitionCallbackReturn.SUCCESS
+
+    def _configure(self) -> None:
+        """Check and load the parameters, then make the plant's publishers, readers, services and clock."""
+        self.params = Parameters.from_mapping(self.current_settings(FIELDS), source=self.get_name())
+        s = self.current_settings(SETTINGS)
+        self.faults = Faults(FaultSettings.from_parameters(self.current_settings(FAULT_FIELDS)))
         rate = s["publish_rate_hz"]
         self.sample_ns = max(1, round(1e9 / rate))
         if s["spin_before_deadline_s"] > 0.5 * self.sample_ns / 1e9:
@@ -185,8 +286,6 @@ class PlantNode(CvtNode):
         # command delay): only stamps from the future and out of order are refused there.
         self.gate = CommandGate(stale_periods=math.inf) if self.lockstep else CommandGate()
         self.plant = Plant(self.params, PwmCommand(period=self.params.pwm_period))
-        self.cond = threading.Condition()
-        self.log = RateLimitedLog(self)
         self.running = True
         self.streams = Streams(self, self.lockstep)
         # Lockstep: the simulation thread takes its commands itself, from a node of their own
@@ -206,7 +305,6 @@ class PlantNode(CvtNode):
         self.create_service(Trigger, "/cvt/release_command_claim", self.on_release_claim)
         self.sim_control = SimControl()
         self.create_service(SimControlSrv, "/cvt/sim_control", self.on_sim_control)
-        self.add_on_set_parameters_callback(self.on_set_parameters)
         # Stamps = epoch (integer ns) + exact simulated time (integer ns): no float rounding.
         self.epoch_ns = 0 if self.lockstep else self.get_clock().now().nanoseconds
         self.publish_parameters()
@@ -214,13 +312,44 @@ class PlantNode(CvtNode):
         from .realtime import RealtimeClock
 
         self.clock: LockstepClock | RealtimeClock = LockstepClock(self) if self.lockstep else RealtimeClock(self)
+        self.clock_started = False
         self.deltas = Deltas()
         self.diagnostics = DiagnosticsPublisher(self, self.health)
+        self.configured = True
         self.get_logger().info(
             f"plant: {self.clock_mode} clock, {rate:g} Hz samples, period {self.params.pwm_period:g} s, "
             f"watchdog {self.timeout_periods} periods, Fast DDS publication mode "
             f"{os.environ.get(publication.ENV, 'default')}")
-        self.clock.start()
+
+    def _entities(self) -> list[Any]:
+        return [*self.publishers, *self.subscriptions, *self.services, *self.timers]
+
+    def _cleanup(self) -> None:
+        """Destroy what configure made (after a failed configure: what it got to)."""
+        self.configured = False
+        if getattr(self, "command_node", self) is not self:
+            self.command_node.destroy_node()
+        self.command_node = self
+        kept = self.before
+        for e in self._entities():
+            if e in kept:
+                continue
+            if isinstance(e, Publisher):
+                self.destroy_publisher(e)
+            elif isinstance(e, Subscription):
+                self.destroy_subscription(e)
+            elif isinstance(e, Service):
+                self.destroy_service(e)
+            elif isinstance(e, Timer):
+                self.destroy_timer(e)
+
+    def _stop_clock(self) -> None:
+        with self.cond:
+            self.running = False
+            self.active = False
+            self.cond.notify_all()
+        if getattr(self, "clock_started", False):
+            self.clock.join(2.0)
 
     # -- inputs ------------------------------------------------------------------
     def on_command(self, msg: PwmCommandMsg, info: MessageInfo) -> None:
@@ -232,6 +361,12 @@ class PlantNode(CvtNode):
 
     def _take_command(self, msg: Any, info: MessageInfo, convert: Callable[[], PwmCommand]) -> None:
         """Either command topic: the claim, the command's own checks, its stamp, then the clock."""
+        if not self.active and not self.lockstep:  # lockstep's wait, in order, while time is held
+            with self.cond:
+                self.counters.refused_commands += 1
+            self.log.warn("inactive", "PWM command refused: the plant is inactive (lifecycle); activate it to "
+                          "take commands")
+            return
         if not self.claimed(info):
             return
         try:
@@ -269,7 +404,9 @@ class PlantNode(CvtNode):
     def claimed(self, info: MessageInfo) -> bool:
         """Is this command's publisher the one that holds the claim (or may now take it)?"""
         raw = info.get("publisher_gid")
-        gid = bytes(raw["data"]) if isinstance(raw, dict) and raw.get("data") else None  # none before Jazzy
+        gid = bytes(raw["data"]) if isinstance(raw, dict) and raw.get("data") else None
+        if "publisher_gid" not in info:
+            self._claim_unsupported()
         alive = None
         if gid is not None and self.claim.holder is not None and gid != self.claim.holder \
                 and time.monotonic() - self.alive_checked > 0.2:  # a graph query per refusal would cost
@@ -289,6 +426,19 @@ class PlantNode(CvtNode):
         if verdict is not ClaimVerdict.HELD:
             self.get_logger().info(f"command claim {verdict.value}: {self.publisher_name(gid)} commands the plant")
         return True
+
+    def _claim_unsupported(self) -> None:
+        """rclpy before Kilted (Jazzy's 7.x) gives no publisher GID with a message: commands cannot be
+        told apart by publisher, so the claim admits them all; say so when more than one could command."""
+        now = time.monotonic()
+        if now - self.alive_checked < 2.0:
+            return
+        self.alive_checked = now
+        n = len(self.command_publisher_infos())
+        if n > 1:
+            self.log.warn("claim-unsupported", f"{n} publishers on the command topics, and this rclpy gives no "
+                          "publisher GID with a message: the one-commander claim needs ROS 2 Kilted or newer, "
+                          "so every publisher's commands are taken")
 
     def command_publishers(self) -> int:
         """Publishers in the graph on either command topic."""
@@ -338,6 +488,9 @@ class PlantNode(CvtNode):
         try:
             mine = checked_changes(SETTINGS, params)
             model = checked_changes(FIELDS, params)
+            checked_changes(FAULT_FIELDS, params)
+            if not self.configured:
+                return accepted()  # configure reads them all, and checks them together
             new = self.params.replace(**model) if model else self.params
         except ValueError as exc:
             self.get_logger().warning(f"parameter change refused: {exc}")
@@ -391,6 +544,13 @@ class PlantNode(CvtNode):
             ok &= pub.wait_for_all_acked(Duration(nanoseconds=max(int((end - time.monotonic()) * 1e9), 0)))
         return ok
 
+    def live(self) -> tuple[Any, ...]:
+        """PlantState's live fields now (node.cond held)."""
+        c = self.counters
+        c.sim_state = SIM_STATE_CODES[self.sim_control.state]
+        c.lifecycle_state = LIFECYCLE_ACTIVE if self.active else LIFECYCLE_INACTIVE
+        return c.live()
+
     def health(self) -> Status:
         """The last second: rate held, CPU per sample, overruns, commands refused, the watchdog (cvt_sim.health)."""
         c = self.counters
@@ -408,7 +568,8 @@ class PlantNode(CvtNode):
             "new_dropped_commands": d.new("dropped", c.dropped_commands),
             "new_late_commands": d.new("late", c.late_commands),
         }
-        shown = {"clock_mode": self.clock_mode, "sim_state": self.sim_control.state.value,
+        shown = {"clock_mode": self.clock_mode, "lifecycle_state": "active" if self.active else "inactive",
+                 "sim_state": self.sim_control.state.value,
                  "publish_rate_hz": c.publish_rate, "samples_last_second": samples,
                  "cpu_per_sample_us": per_sample * 1e6, "samples_published": self.clock.published_samples,
                  "overruns": c.overruns, "late_commands": c.late_commands, "refused_commands": c.refused_commands,
@@ -422,12 +583,12 @@ class PlantNode(CvtNode):
         self.finished.set()
 
     def stop(self) -> None:
-        self.running = False
-        with self.cond:
-            self.cond.notify_all()
-        self.clock.join(2.0)
+        if not self.configured:
+            return
+        self._stop_clock()
         if self.command_node is not self:
             self.command_node.destroy_node()
+            self.command_node = self
         # What is still queued reaches its readers before we go. Acknowledgements come
         # with DDS heartbeats (Fast DDS: every 3 s), so both wait longer than one: a
         # recorder behind on a loaded machine still gets the run's tail. Lockstep,

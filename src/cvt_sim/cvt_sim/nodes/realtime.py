@@ -117,6 +117,10 @@ class RealtimeClock:
     def dropped(self) -> None:
         """A command lost to fault injection: real time runs on with the last one."""
 
+    def activated(self) -> None:
+        """Active again (lifecycle): the watchdog counts from now, not from the last command before."""
+        self.last_command_period = self._current_index()
+
     def change(self, apply: Callable[[Plant], None]) -> None:
         """Apply a change to the plant from the last published sample on; plans from there again."""
         if self.plans:
@@ -207,7 +211,9 @@ class RealtimeClock:
         if self.next_command is not None and self.next_command[0] == q:
             return self.next_command[1], False
         node = self.node
-        if not node.counters.watchdog_active and (q - 1) - self.last_command_period >= node.timeout_periods:
+        # Inactive (lifecycle): the switches are released already, and commands are refused.
+        if node.active and not node.counters.watchdog_active \
+                and (q - 1) - self.last_command_period >= node.timeout_periods:
             return PwmCommand(Actuator.NONE, 0.0, base.command.period), True
         return None, False
 
@@ -242,7 +248,7 @@ class RealtimeClock:
                     self._start_wall()
                     continue
                 out = self._take()
-                live = node.counters.live()
+                live = node.live()
             if out is not None:
                 self._publish(out, live)
 

@@ -104,6 +104,7 @@ class Layout:
         self._fixed: list[tuple[int, bytes]] = []  # constant bytes at an offset
         end = self._lay_out(self.type_name, "", 0)
         self.size = _HEADER + end
+        self.padded_size = -(-self.size // 4) * 4  # what a Fast DDS reader receives
         self.dtype = np.dtype({"names": self._names, "formats": self._formats,
                                "offsets": [_HEADER + o for o in self._offsets], "itemsize": self.size})
         template = bytearray(self.size)
@@ -187,9 +188,15 @@ class Layout:
             rec[name] = value
         return self.to_bytes(rec)
 
+    def fits(self, data: bytes) -> bool:
+        """Are these the bytes of a message of this layout? Its size, or (as a reader gets it
+        from Fast DDS, which pads every payload to a multiple of 4 bytes) that size padded."""
+        n = len(data)
+        return (n == self.size or n == self.padded_size) and data[:_HEADER] == ENCAPSULATION
+
     def decode(self, data: bytes) -> np.void:
         """The fields of one serialized message of this layout (its size is checked)."""
-        if len(data) != self.size or data[:_HEADER] != ENCAPSULATION:
+        if not self.fits(data):
             raise ValueError(f"{self.type_name}: {len(data)} bytes do not match the fixed layout "
                              f"({self.size} bytes, CDR little endian)")
         out: np.void = np.frombuffer(data, dtype=self.dtype, count=1)[0]
@@ -203,10 +210,10 @@ class Layout:
         if idx != sorted(idx):
             raise ValueError(f"{self.type_name}: a picker reads scalars in wire order, not {paths}")
         start, packer = self._packed(idx, "a picker reads scalars")
-        unpack, size = packer.unpack_from, self.size
+        unpack, fits = packer.unpack_from, self.fits
 
         def pick(data: bytes) -> tuple[Any, ...] | None:
-            return unpack(data, start) if len(data) == size and data[:_HEADER] == ENCAPSULATION else None
+            return unpack(data, start) if fits(data) else None
         return pick
 
     def tail(self, first: str) -> tuple[int, struct.Struct]:

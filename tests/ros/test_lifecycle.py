@@ -1,0 +1,133 @@
+"""The plant as a managed node, driven through its lifecycle services as a lifecycle manager would."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
+
+from lifecycle_msgs.msg import State, Transition  # noqa: E402
+from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
+from nodes_harness import Nodes, Probe, over_udp, start_lockstep_loop  # noqa: E402
+
+from cvt_sim.wire.convert import Wire  # noqa: E402
+from cvt_sim_interfaces.msg import PwmCommand  # noqa: E402
+
+
+class Manager:
+    """ros2 lifecycle get / set, on /plant."""
+
+    def __init__(self, probe: Probe) -> None:
+        self.probe = probe
+        self.get = probe.node.create_client(GetState, "/plant/get_state")
+        self.change = probe.node.create_client(ChangeState, "/plant/change_state")
+        assert self.get.wait_for_service(timeout_sec=20.0) and self.change.wait_for_service(timeout_sec=20.0)
+
+    def state(self) -> str:
+        return str(self.probe.call(self.get, GetState.Request()).current_state.label)
+
+    def set(self, transition: int) -> bool:
+        # Not asked again (a transition is not idempotent): one attempt, a long wait.
+        r = self.probe.call(self.change, ChangeState.Request(transition=Transition(id=transition)), attempts=1,
+                            timeout=30.0)
+        return bool(r.success)
+
+
+def _quiet(probe: Probe, seconds: float = 1.0) -> bool:
+    """No sample and no period report arrives for ``seconds`` of wall time."""
+    n = len(probe.states) + len(probe.cycles)
+    probe.spin_until(lambda: False, seconds)
+    return len(probe.states) + len(probe.cycles) == n
+
+
+def _clutch_periods(cycles: list[Any]) -> int:
+    """Periods run on a clutch command (the controller's answer to a positive setpoint)."""
+    return sum(1 for c in cycles if c.actuator == PwmCommand.ACTUATOR_CLUTCH)
+
+
+def test_real_time_configure_activate_deactivate_cleanup_shutdown(nodes: Nodes, probe: Probe,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    over_udp(monkeypatch)  # as the other service tests: see test_sim_control.py
+    nodes.start("controller")
+    assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)
+    nodes.start("plant", "-p", "autostart:=false", "-p", "publish_rate_hz:=100.0")
+    m = Manager(probe)
+    assert m.state() == "unconfigured"
+    assert probe.node.count_publishers("/cvt/state") == 0, "an unconfigured plant has no publishers"
+
+    assert m.set(Transition.TRANSITION_CONFIGURE)
+    assert m.state() == "inactive"
+    assert probe.spin_until(lambda: probe.node.count_publishers("/cvt/state") == 1, 10.0)
+    assert _quiet(probe), "configured but not active: the clock must not run"
+
+    assert m.set(Transition.TRANSITION_ACTIVATE)
+    assert m.state() == "active"
+    probe.publish_setpoint(300.0, 0.2)
+    assert probe.spin_until(lambda: _clutch_periods(probe.cycles) >= 5, 30.0), "active: the controller drives it"
+
+    # Inactive: samples go on (real time follows the wall clock), commands are refused,
+    # and from the next period boundary on both switches are released.
+    assert m.set(Transition.TRANSITION_DEACTIVATE)
+    assert m.state() == "inactive"
+    mark = len(probe.cycles)
+    assert probe.spin_until(lambda: len(probe.cycles) >= mark + 10, 20.0), "inactive real time keeps publishing"
+    released = probe.cycles[mark + 2:]
+    assert released and all(c.actuator == PwmCommand.ACTUATOR_NONE for c in released), \
+        [(c.actuator, c.on_time) for c in released]
+    refused = probe.states[-1].refused_commands
+    assert refused > 0, "the controller's commands must be refused while inactive"
+    assert not probe.states[-1].watchdog_active, "inactive is not a watchdog trip"
+    assert probe.states[-1].lifecycle_state == State.PRIMARY_STATE_INACTIVE
+    # Our own reader of the bytes (the demo's monitor, analyze) takes the state as DDS delivers it.
+    rec = Wire().state_record(probe.last_raw_state)
+    assert rec is not None and int(rec["lifecycle_state"]) == State.PRIMARY_STATE_INACTIVE
+
+    assert m.set(Transition.TRANSITION_ACTIVATE)
+    mark = len(probe.cycles)
+    assert probe.spin_until(lambda: _clutch_periods(probe.cycles[mark:]) >= 5, 30.0), "active again: commands taken"
+    assert probe.states[-1].watchdog_trips == 0
+    assert probe.states[-1].lifecycle_state == State.PRIMARY_STATE_ACTIVE
+
+    # Cleanup: stopped and unmade; a second configure starts a fresh plant at period 0.
+    assert m.set(Transition.TRANSITION_DEACTIVATE) and m.set(Transition.TRANSITION_CLEANUP)
+    assert m.state() == "unconfigured"
+    assert probe.spin_until(lambda: probe.node.count_publishers("/cvt/state") == 0, 10.0)
+    probe.cycles.clear()
+    assert m.set(Transition.TRANSITION_CONFIGURE) and m.set(Transition.TRANSITION_ACTIVATE)
+    assert probe.spin_until(lambda: len(probe.cycles) >= 3, 30.0)
+    assert probe.cycles[0].period_index == 0
+
+    assert m.set(Transition.TRANSITION_ACTIVE_SHUTDOWN)
+    assert nodes.procs["plant"].wait(timeout=20.0) == 0, nodes.log("plant")[-2000:]
+    assert "[ERROR]" not in nodes.log("plant") and "Traceback" not in nodes.log("plant")
+
+
+def test_configure_refuses_a_bad_parameter_naming_it_and_stays_unconfigured(nodes: Nodes, probe: Probe,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    over_udp(monkeypatch)
+    nodes.start("plant", "-p", "autostart:=false", "-p", "publish_rate_hz:=-5.0")
+    m = Manager(probe)
+    assert m.state() == "unconfigured"
+    assert not m.set(Transition.TRANSITION_CONFIGURE)
+    assert m.state() == "unconfigured"
+    log = nodes.log("plant")
+    assert "configure failed" in log and "publish_rate_hz" in log and "-5" in log, log[-2000:]
+
+
+def test_lockstep_inactive_holds_simulated_time(nodes: Nodes, probe: Probe,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    over_udp(monkeypatch)
+    start_lockstep_loop(nodes, probe)
+    m = Manager(probe)
+    assert m.state() == "active", "autostart: configured and active at start"
+    assert probe.spin_until(lambda: len(probe.cycles) >= 5, 30.0)
+    assert m.set(Transition.TRANSITION_DEACTIVATE)
+    probe.spin_until(lambda: False, 0.5)  # the period under way finishes
+    assert _quiet(probe), "inactive lockstep: simulated time must stand still"
+    held = len(probe.cycles)
+    assert m.set(Transition.TRANSITION_ACTIVATE)
+    assert probe.spin_until(lambda: len(probe.cycles) >= held + 10, 30.0), "active again: lockstep resumes"
+    indices = sorted(c.period_index for c in probe.cycles)
+    assert indices == list(range(len(indices))), "no period lost or repeated across deactivation"
