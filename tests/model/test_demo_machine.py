@@ -7,10 +7,12 @@ the strategy, checked here in seconds.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
-from cvt_sim.demo import DEMO_LOAD, MACHINES, PHASES
+from cvt_sim.demo import DEMO_LOAD, MACHINES, PHASES, ripple_floor, shortest_period, tracking_bound
 from cvt_sim.model import ControllerSettings, Parameters, PeriodMode, Strategy
 from cvt_sim.model.closedloop import LoopResult, run_closed_loop
 
@@ -36,14 +38,36 @@ def _phase_errors(r: LoopResult) -> dict[str, tuple[float, float]]:
     return out
 
 
+def _floors(r: LoopResult, k: float) -> dict[str, float]:
+    """The demo's ripple floor per phase (cvt_sim.demo.ripple_floor), from the loop's own periods."""
+    out = {}
+    for name, a, b, _v in PHASES:
+        reps = [SimpleNamespace(period_index=p.period_index, period=p.duration) for p in r.periods
+                if a * DURATION <= p.start < b * DURATION]
+        speeds = {p.period_index: float(r.output_speed[np.searchsorted(r.time, p.start)]) for p in r.periods}
+        out[name] = ripple_floor(reps, speeds, k, shortest_period("adaptive"))
+    return out
+
+
 def test_the_default_demo_machine_tracks_every_phase_and_keeps_its_charge() -> None:
     r = _run("light-damping")
+    floors = _floors(r, Parameters().spring_rate)
     for (name, _a, _b, v), (mean, rms) in zip(PHASES, _phase_errors(r).values(), strict=True):
         assert abs(mean) <= 0.06 * abs(v), (name, mean, rms)
-        # The hold's ripple is the spring unwinding at the car's speed between pulses
-        # (k * omega3 * period, ~110 N*m per 10 ms at 11 rad/s); the others are tight.
-        assert rms <= (0.4 if name == "hold" else 0.1) * abs(v), (name, mean, rms)
+        # The demo's own judgement: 10 % of |setpoint|, or 1.5 x the ripple floor where that is more
+        # (the hold: the spring unwinds at the car's speed between pulses).
+        assert rms <= tracking_bound(v, floors[name]), (name, mean, rms, floors[name])
+    assert floors["hold"] > 0.1 * PHASES[1][3], "the hold's floor is what makes 10 % out of reach there"
     assert r.state_of_charge[-1] > 0.7
+
+
+def test_the_ripple_floor_is_the_rms_of_a_sawtooth() -> None:
+    # A sawtooth of height k * omega3 * T has the RMS k * omega3 * T / sqrt(12) about its mean.
+    k, w, T = 995.0, 11.0, 0.01
+    t = (np.arange(100_000) + 0.5) / 100_000 * T
+    saw = -k * w * t
+    assert ripple_floor([SimpleNamespace(period_index=0, period=0.05)], {0: w}, k, T) == pytest.approx(
+        float(np.std(saw)), rel=1e-6)
 
 
 def test_the_papers_machine_drains_its_flywheel_in_the_launch() -> None:

@@ -28,6 +28,8 @@ from .procs import STOP_BOUND, node_command, start, stop
 
 PHASES = (("launch", 0.0, 0.40, 600.0), ("hold", 0.40, 0.65, 100.0), ("regenerative braking", 0.65, 1.0, -400.0))
 DEMO_LOAD = 100.0
+TRACKING_SHARE = 0.10  # a phase tracks within 10 % RMS of |setpoint| ...
+RIPPLE_MARGIN = 1.5    # ... or within 1.5 times the ripple floor where that is higher (see ripple_floor)
 
 
 @dataclass(frozen=True)
@@ -56,12 +58,51 @@ class Collected:
     stamps: list[float] = field(default_factory=list)
     arrivals: list[float] = field(default_factory=list)
     lags: list[float] = field(default_factory=list)  # DDS source time less stamp [s]: its drift is the plant's
+    output_speeds: dict[int, float] = field(default_factory=dict)  # omega3 [rad/s] at each period's first sample
     last_state: Any = None
 
 
-def summarize(data: Collected, duration: float, realtime: bool = True) -> dict[str, Any]:
-    from .bag.analyze import phase_figures
+def ripple_floor(reports: list[Any], output_speeds: dict[int, float], spring_rate: float,
+                 shortest_period: float) -> float:
+    """About the least RMS error [N*m] one switching per period allows: a sawtooth of slope k*omega3.
 
+    With the switches off and the ratchet holding the spring input (driving),
+    or with the brake on (braking), the spring's output end moves at omega3,
+    so the spring torque changes at k*omega3 whatever the controller does; one
+    pulse per period T can at best reset it once, and a sawtooth of height
+    k*omega3*T has an RMS of k*omega3*T/sqrt(12) about its mean. T is the
+    shortest period the controller may choose (not the one it chose: a
+    controller too slow for short periods does not earn a looser bound).
+    """
+    terms = [(spring_rate * abs(output_speeds[c.period_index]) * shortest_period) ** 2 * c.period
+             for c in reports if c.period_index in output_speeds]
+    seconds = sum(c.period for c in reports if c.period_index in output_speeds)
+    return math.sqrt(sum(terms) / seconds / 12.0) if seconds > 0 else math.nan
+
+
+def tracking_bound(setpoint: float, floor: float) -> float:
+    """A phase tracks when its RMS error is within this [N*m]: 10 % of |setpoint|, or, where the machine's
+    ripple floor is above that, RIPPLE_MARGIN times the floor."""
+    return max(TRACKING_SHARE * abs(setpoint), RIPPLE_MARGIN * floor if math.isfinite(floor) else 0.0)
+
+
+def shortest_period(period_mode: str) -> float:
+    """The shortest PWM period [s] the demo's controller may choose in ``period_mode``."""
+    from .model.params import Parameters
+    from .model.switching import PERIOD_FIELDS
+
+    if period_mode == "fixed":
+        return float(Parameters().pwm_period)
+    return float(next(f.default for f in PERIOD_FIELDS if f.name == "min_pwm_period"))
+
+
+def summarize(data: Collected, duration: float, realtime: bool = True, spring_rate: float | None = None,
+              period_mode: str = "adaptive") -> dict[str, Any]:
+    from .bag.analyze import phase_figures
+    from .model.params import Parameters
+
+    k = Parameters().spring_rate if spring_rate is None else spring_rate
+    shortest = shortest_period(period_mode)
     phases = []
     for name, _a, _b, ref in PHASES:
         # A period belongs to the phase whose setpoint its command aimed at.
@@ -69,7 +110,11 @@ def summarize(data: Collected, duration: float, realtime: bool = True) -> dict[s
         if not reps:
             phases.append({"phase": name, "periods": 0})
             continue
-        phases.append({"phase": name, "setpoint": ref, **phase_figures(reps)})
+        figures = phase_figures(reps)
+        floor = ripple_floor(reps, data.output_speeds, k, shortest)
+        bound = tracking_bound(ref, floor)
+        phases.append({"phase": name, "setpoint": ref, **figures, "ripple_floor": floor, "bound": bound,
+                       "tracks": bool(figures["rms_torque_error"] <= bound)})
     timing: dict[str, Any] = {}
     if len(data.stamps) > 2:
         ds = [b - a for a, b in zip(data.stamps, data.stamps[1:], strict=False)]
@@ -104,18 +149,23 @@ def print_summary(s: dict[str, Any]) -> None:
           f"{s.get('period_mode')} period")
     if "machine" in s:
         print(f"machine: {s['machine']}: {MACHINES[s['machine']].about}")
-    print(f"{'phase':>22} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'vehicle J':>11} "
-          f"{'flywheel dJ':>12} {'damper J':>11} {'eff.':>8}")
+    print(f"{'phase':>22} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'floor':>7} {'bound':>7} "
+          f"{'tracks':>6} {'vehicle J':>11} {'flywheel dJ':>12} {'damper J':>11} {'eff.':>8}")
     for p in s["phases"]:
         if not p["periods"]:
             print(f"{p['phase']:>22}   (no periods)")
             continue
         print(f"{p['phase']:>22} {p['setpoint']:9.1f} {p['periods']:7d} {p['mean_torque_error']:9.2f} "
-              f"{p['rms_torque_error']:9.2f} {p['work_into_vehicle_J']:11.1f} {p['flywheel_energy_change_J']:12.1f} "
-              f"{p['dissipated_J']:11.1f} {format_efficiency(p['efficiency']):>8}")
-    print("  (N*m, J; vehicle J: work of spring and damper on the output shaft; eff.: driving, vehicle J\n"
-          "   per energy drawn from flywheel and spring; braking, energy recovered per energy taken, 'net loss'\n"
-          "   when flywheel and spring lost energy while braking.)")
+              f"{p['rms_torque_error']:9.2f} {p['ripple_floor']:7.1f} {p['bound']:7.1f} "
+              f"{'yes' if p['tracks'] else 'NO':>6} {p['work_into_vehicle_J']:11.1f} "
+              f"{p['flywheel_energy_change_J']:12.1f} {p['dissipated_J']:11.1f} "
+              f"{format_efficiency(p['efficiency']):>8}")
+    print(f"  (N*m, J; floor: about the least RMS error one switching per shortest period T allows, "
+          "k*omega3*T/sqrt(12); a phase\n"
+          f"   tracks within {TRACKING_SHARE:.0%} of |setpoint| or {RIPPLE_MARGIN:g} x its floor, whichever is more; "
+          "vehicle J: work of\n"
+          "   spring and damper on the output shaft; eff.: driving, vehicle J per energy drawn from flywheel and\n"
+          "   spring; braking, energy recovered per energy taken, 'net loss' when flywheel and spring lost energy.)")
     t = s["timing"]
     if "flywheel_state_of_charge_end" in t:
         print(f"flywheel: {t['flywheel_state_of_charge_end']:.0%} charged at the end")
@@ -232,6 +282,7 @@ class Monitor:
         d.stamps.append(stamp)
         d.arrivals.append(time.monotonic())
         d.lags.append(info["source_timestamp"] / 1e9 - stamp)
+        d.output_speeds.setdefault(int(rec["period_index"]), float(rec["output_speed"]))
         d.last_state = rec
 
     def elapsed(self) -> float:
@@ -302,7 +353,9 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
             # The recorder last, once everything it should keep has reached it.
             if recorder is not None:
                 codes["recorder"] = stop([recorder], STOP_BOUND["recorder"])[0]
-    summary = summarize(mon.data, args.duration, realtime=args.clock == "realtime")
+    summary = summarize(mon.data, args.duration, realtime=args.clock == "realtime",
+                        spring_rate=MACHINES[args.machine].overrides.get("spring_rate"),
+                        period_mode=args.period_mode)
     summary.update(clock=args.clock, strategy=args.strategy, machine=args.machine, period_mode=args.period_mode,
                    exit_codes=codes,
                    interrupted=stop_requested.is_set(), logs=str(logs))
