@@ -258,6 +258,9 @@ class Monitor:
         self.take_queued = take_queued
         self.data = Collected()
         self.wire = Wire()
+        self.pick = self.wire.plant_state.picker("header.stamp.sec", "header.stamp.nanosec", "period_index",
+                                                 "output_speed")
+        self.last_raw = b""
         self.node = Node("cvt_demo_monitor", parameter_overrides=[])
         # Lockstep: keep-all, so that the plant waits for this summary rather than losing reports.
         qos = LOCKSTEP_STREAM_QOS if lockstep else STREAM_QOS
@@ -274,16 +277,23 @@ class Monitor:
             self._take(*got)
 
     def _take(self, data: bytes, info: Any) -> None:
-        rec = self.wire.state_record(data)
-        if rec is None:
+        # A few fields straight from the bytes (the whole record costs a tenth of a core at
+        # 1 kHz, taken from the controller on two cores); the whole of the last one when shown.
+        got = self.pick(data)
+        if got is None:
             return  # another version of PlantState: not ours to summarize
+        sec, nsec, k, w3 = got
         d = self.data
-        stamp = int(rec["header.stamp.sec"]) + 1e-9 * int(rec["header.stamp.nanosec"])
+        stamp = sec + 1e-9 * nsec
         d.stamps.append(stamp)
         d.arrivals.append(time.monotonic())
         d.lags.append(info["source_timestamp"] / 1e9 - stamp)
-        d.output_speeds.setdefault(int(rec["period_index"]), float(rec["output_speed"]))
-        d.last_state = rec
+        d.output_speeds.setdefault(k, w3)
+        self.last_raw = data
+
+    def last_state(self) -> Any:
+        """The last state received, all its fields (None before the first)."""
+        return self.wire.state_record(self.last_raw) if self.last_raw else None
 
     def elapsed(self) -> float:
         d = self.data
@@ -297,8 +307,10 @@ class Monitor:
     def progress(self) -> None:
         """One line every second of wall time: simulated time, torque against setpoint, charge, rate, overruns."""
         now = time.monotonic()
-        st = self.data.last_state
-        if self.quiet or st is None or now - self.shown < 1.0:
+        if self.quiet or not self.last_raw or now - self.shown < 1.0:
+            return
+        st = self.last_state()
+        if st is None:
             return
         self.shown = now
         ref = self.data.cycles[-1].torque_reference if self.data.cycles else 0.0
@@ -353,6 +365,7 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
             # The recorder last, once everything it should keep has reached it.
             if recorder is not None:
                 codes["recorder"] = stop([recorder], STOP_BOUND["recorder"])[0]
+    mon.data.last_state = mon.last_state()
     summary = summarize(mon.data, args.duration, realtime=args.clock == "realtime",
                         spring_rate=MACHINES[args.machine].overrides.get("spring_rate"),
                         period_mode=args.period_mode)
