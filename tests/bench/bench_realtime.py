@@ -7,8 +7,7 @@ Real time: the plant at 1 kHz (realtime clock) with the controller and a
   (what a ROS user would write);
 - the *publish floor*: a bare deadline loop (SCHED_FIFO as the plant's
   publisher, sleeping to absolute 1 ms deadlines) publishing the plant's
-  three sample messages, pre-built, on topics of their own, in the real-time
-  plant's publication mode (cvt_sim.nodes.publication). It is what
+  three sample messages, pre-built, on topics of their own. It is what
   publishing costs at all; the plant's CPU per sample is judged against it
   (target: at most 2x).
 
@@ -67,12 +66,10 @@ def floor_main() -> None:
     from cvt_sim.model import Actuator, Plant, PwmCommand
     from cvt_sim.model.engine import run_period
     from cvt_sim.model.faults import Faults, FaultSettings
-    from cvt_sim.nodes import publication
     from cvt_sim.nodes.qos import STREAM_QOS
     from cvt_sim.wire.convert import Wire
     from cvt_sim_interfaces.msg import PlantState
 
-    publication.choose([])  # the writers send as the real-time plant's do
     rclpy.init()
     node = rclpy.create_node("bench_publish_floor")
     pubs = [node.create_publisher(t, f"/bench/floor/{n}", STREAM_QOS)

@@ -28,8 +28,6 @@ one go (:class:`cvt_sim.wire.convert.Wire`); the clocks only publish them:
 from __future__ import annotations
 
 import math
-import os
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -65,7 +63,6 @@ from ..model.refusal import Refusal, RefusalKind
 from ..simtime import SIM_STATE_CODES, SimControl
 from ..timing import OverloadPolicy
 from ..wire.convert import Wire, command_from_msg, stamp_ns
-from . import publication
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, run_node
 from .diagnostics import DiagnosticsPublisher
 from .qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_STREAM_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
@@ -318,8 +315,7 @@ class PlantNode(CvtNode, LifecycleNode):
         self.configured = True
         self.get_logger().info(
             f"plant: {self.clock_mode} clock, {rate:g} Hz samples, period {self.params.pwm_period:g} s, "
-            f"watchdog {self.timeout_periods} periods, Fast DDS publication mode "
-            f"{os.environ.get(publication.ENV, 'default')}")
+            f"watchdog {self.timeout_periods} periods")
 
     def _entities(self) -> list[Any]:
         return [*self.publishers, *self.subscriptions, *self.services, *self.timers]
@@ -602,7 +598,6 @@ class PlantNode(CvtNode, LifecycleNode):
 
 
 def main(args: list[str] | None = None) -> None:
-    publication.choose(sys.argv if args is None else args)
     run_node(PlantNode, "plant", args)
 
 
