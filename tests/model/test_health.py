@@ -28,6 +28,8 @@ def test_deltas_count_growth_since_the_last_report() -> None:
     assert d.new("x", 5) == 0  # the first report has nothing to compare with
     assert d.new("x", 8) == 3
     assert d.new("x", 8) == 0
+    started = Deltas(x=2)
+    assert started.new("x", 5) == 3  # from the start given
 
 
 def test_the_reliability_page_lists_every_threshold() -> None:

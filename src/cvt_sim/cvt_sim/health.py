@@ -93,10 +93,14 @@ def _text(v: object) -> str:
 
 
 class Deltas:
-    """Counts since the last report: ``new(name, total)`` is the growth of ``total`` since then."""
+    """Counts since the last report: ``new(name, total)`` is the growth of ``total`` since then.
 
-    def __init__(self) -> None:
-        self._last: dict[str, float] = {}
+    ``start`` gives the totals at the start, by name: the first report then counts from
+    there (a count without one has nothing to compare with on the first report: 0).
+    """
+
+    def __init__(self, **start: float) -> None:
+        self._last: dict[str, float] = dict(start)
 
     def new(self, name: str, total: float) -> float:
         before = self._last.get(name, total)

@@ -310,7 +310,9 @@ class PlantNode(CvtNode, LifecycleNode):
 
         self.clock: LockstepClock | RealtimeClock = LockstepClock(self) if self.lockstep else RealtimeClock(self)
         self.clock_started = False
-        self.deltas = Deltas()
+        # The first report counts from the start (a report of 0 samples in its first second was wrong).
+        self.deltas = Deltas(samples=0, cpu=time.process_time(), overruns=0, refused=0, foreign=0, dropped=0,
+                             late=0)
         self.diagnostics = DiagnosticsPublisher(self, self.health)
         self.configured = True
         self.get_logger().info(
