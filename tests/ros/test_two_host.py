@@ -140,7 +140,9 @@ def test_with_5ms_delay_and_packet_loss_the_loop_still_tracks(hosts: TwoHosts, l
     # reset and the new origin, and the new run's first command was refused as out of
     # order (RealtimeClock._start_wall now resets the gate).
     skip = 35
-    mean = _steady_mean(hosts, 40, skip=skip)
+    # Over 80 driven periods: a lost state or command costs the periods after it some torque,
+    # so the mean is a random figure; over 40 it missed 3 % once by 0.1 N*m (581.9) on one core.
+    mean = _steady_mean(hosts, 80, skip=skip)
     # Every period from there on, whatever it ran: a period under the watchdog runs no
     # reference, so filtering on the reference would hide it.
     after = hosts.after_reset()
