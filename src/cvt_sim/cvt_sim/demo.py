@@ -89,11 +89,9 @@ def tracking_bound(setpoint: float, floor: float) -> float:
 def shortest_period(period_mode: str) -> float:
     """The shortest PWM period [s] the demo's controller may choose in ``period_mode``."""
     from .model.params import Parameters
-    from .model.switching import PERIOD_FIELDS
+    from .model.switching import AdaptivePeriod
 
-    if period_mode == "fixed":
-        return float(Parameters().pwm_period)
-    return float(next(f.default for f in PERIOD_FIELDS if f.name == "min_pwm_period"))
+    return float(Parameters().pwm_period if period_mode == "fixed" else AdaptivePeriod().min_period)
 
 
 def summarize(data: Collected, duration: float, realtime: bool = True, spring_rate: float | None = None,

@@ -121,7 +121,7 @@ class Counters:
     overloaded: bool = False
     publish_rate: float = 0.0
     sim_state: int = 0        # PlantState.SIM_*
-    lifecycle_state: int = 2  # lifecycle_msgs/State: 2 inactive, 3 active
+    lifecycle_state: int = LIFECYCLE_INACTIVE
     names: tuple[str, ...] = field(default=(), repr=False)
 
     def live(self) -> tuple[Any, ...]:
@@ -346,7 +346,7 @@ class PlantNode(CvtNode, LifecycleNode):
             self.running = False
             self.active = False
             self.cond.notify_all()
-        if getattr(self, "clock_started", False):
+        if self.clock_started:
             self.clock.join(2.0)
 
     # -- inputs ------------------------------------------------------------------
