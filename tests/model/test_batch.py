@@ -93,3 +93,22 @@ def test_optimal_on_time_finds_the_sequential_searchs_minimum(machine: str) -> N
             _, old_cost = minimize_on_grid(scalar, 0.0, period, 24)
             assert cost == pytest.approx(scalar(on), rel=1e-12)  # what it reports is what the plant does
             assert cost <= old_cost * (1.0 + 1e-12)  # and no worse than Brent on the same grid
+
+
+@pytest.mark.parametrize("machine", MACHINES)
+def test_a_pulse_that_drains_the_flywheel_to_rest_is_predicted(machine: str) -> None:
+    # A long pulse from rest winds the spring until the flywheel stops against the ratchet
+    # (ENGAGED -> STALLED), then the switch-off holds the spring (HELD).
+    params = Parameters().replace(load_torque=100.0, **MACHINES[machine])
+    plant = Plant(params, PwmCommand(period=0.05))
+    ons = np.array([0.005, 0.03, 0.04, 0.05])
+    b = predict_periods(plant.tables, plant.augmented_state(), Actuator.CLUTCH, ons, 0.05, 600.0)
+    stalled = 0
+    for i, u in enumerate(ons.tolist()):
+        cmd = PwmCommand(Actuator.CLUTCH, u, 0.05, 600.0)
+        stalled += "flywheel_stall" in [c.cause for c in plant.clone().run_periods([cmd]).mode_changes]
+        assert b.exact[i], u
+        err, state = _sequential(plant, cmd)
+        assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
+        assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-11, atol=1e-12)
+    assert stalled == 3, "the three long pulses stall the flywheel"

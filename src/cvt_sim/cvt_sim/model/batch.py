@@ -8,13 +8,16 @@ pulse (ENGAGED or BRAKED for t), then the mode the switch-off leaves (HELD
 or RELEASED) for the rest of the period, each piece's ∫(y - r)² by the
 propagator's Gauss rule and its end state from one basis evaluation.
 
-A candidate is ``exact`` only when nothing the two pieces leave out can
-happen in it: the piece's state-event function stays positive at the ends
+Each piece may meet its mode's one state event: the ratchet or the
+over-running clutch letting go (HELD or RELEASED -> FREE), or the flywheel
+drained to rest in the pulse (ENGAGED -> STALLED). The event's instant is
+located by Newton's method on the exact solution, and the event's mode runs
+the rest of the piece. A candidate is ``exact`` only when nothing this leaves
+out can happen in it: each piece's event functions stay positive at the ends
 and on every node, with no dip between two nodes that could reach zero. The
-rest (a ratchet that releases, a flywheel that stalls, a switch-off into
-FREE) are the caller's to predict the sequential way, which locates the
-event by root finding. Both are exact, so they agree to rounding (tests
-compare them).
+rest (a second event, a switch-off into FREE, a pulse from a flywheel at
+rest) are the caller's to predict the sequential way. Both are exact, so they
+agree to rounding (tests compare them).
 """
 
 from __future__ import annotations
@@ -57,22 +60,23 @@ def predict_periods(tables: Mapping[Mode, ModeTables], start: FloatArray, actuat
     """
     t_on = np.asarray(on_times, dtype=float)
     m = t_on.shape[0]
-    z0 = np.broadcast_to(np.asarray(start, dtype=float), (m, N_AUG))
+    z0 = np.empty((m, N_AUG))
+    z0[:] = start  # (np.broadcast_to costs more than this copy at these sizes)
     length = round(period * 1e9) / 1e9
     exact = np.ones(m, dtype=bool)
     if actuator is Actuator.NONE:  # both switches off all period
         t_on = np.zeros(m)
         err_on, z_sw = np.zeros(m), z0.copy()
     else:
-        t_on = np.clip(t_on, 0.0, length)
+        t_on = np.minimum(np.maximum(t_on, 0.0), length)
         if actuator is Actuator.CLUTCH:
             exact &= z0[:, W1] > 0.0  # a flywheel at rest would stall against the ratchet
         on_mode = Mode.ENGAGED if actuator is Actuator.CLUTCH else Mode.BRAKED
-        err_on, z_sw, status, _ = _piece(tables[on_mode], z0, t_on, reference)
-        exact &= status == _CLEAN
+        err_on, z_sw, ok = _event_piece(tables, on_mode, z0, t_on, reference)
+        exact &= ok
     t_off = length - t_on
     delta = z_sw[:, TH2] - z_sw[:, TH3]
-    tol = 1e-12 + 8 * np.finfo(float).eps * np.abs(z_sw[:, TH3])  # the plant's own settle tolerance
+    tol = 1e-12 + 8 * _EPS * np.abs(z_sw[:, TH3])  # the plant's own settle tolerance
     error_sq = err_on.copy()
     end = z_sw.copy()
     rest = t_off > 0.0
@@ -80,17 +84,26 @@ def predict_periods(tables: Mapping[Mode, ModeTables], start: FloatArray, actuat
     for mode, mask in ((Mode.HELD, rest & (delta > tol)), (Mode.RELEASED, rest & (delta < -tol))):
         idx = np.flatnonzero(mask)
         if idx.size:
-            e, z1, ok = _off_piece(tables, mode, z_sw[idx], t_off[idx], reference)
+            e, z1, ok = _event_piece(tables, mode, z_sw[idx], t_off[idx], reference)
             error_sq[idx] += e
             end[idx] = z1
             exact[idx] &= ok
     return BatchPrediction(error_sq, end, exact)
 
 
-def _off_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, tau: FloatArray,
-               reference: float) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """HELD or RELEASED for tau, and FREE after the mode's one event where it comes first
-    (the spring unwound to zero: the ratchet, or the over-running clutch, lets go)."""
+def _snap(mode: Mode, z: FloatArray) -> None:
+    """What the plant makes exact in ``mode`` (states z, in place): delta = 0 in FREE, omega1 = 0 STALLED."""
+    if mode is Mode.FREE:
+        z[:, TH2] = z[:, TH3]
+    elif mode is Mode.STALLED:
+        z[:, W1] = 0.0
+
+
+def _event_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, tau: FloatArray,
+                 reference: float) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """``mode`` for tau, and the mode its one event leads to after the event where it comes first:
+    HELD or RELEASED -> FREE (the spring unwound to zero: the ratchet, or the over-running clutch,
+    lets go), ENGAGED -> STALLED (the flywheel drained to rest in the pulse)."""
     t = tables[mode]
     error_sq, z1, bad, piece = _piece(t, z0, tau, reference)
     crossing = np.flatnonzero(bad == _CROSSED)
@@ -103,8 +116,10 @@ def _off_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, ta
     te = _newton(t.prop, piece.base[crossing, 1], g, piece.base[crossing, 2], gd, a, b)
     e1, z_e, bad1, _ = _piece(t, z0[crossing], te, reference, check_end=False)
     (target,) = {ev.target for ev in t.events}
-    z_e[:, TH2] = z_e[:, TH3]  # delta is exactly 0 in FREE, as the plant's settle makes it
+    _snap(target, z_e)  # as the plant's event handling makes it
     e2, z2, bad2, _ = _piece(tables[target], z_e, tau[crossing] - te, reference)
+    if target is Mode.STALLED:
+        _snap(target, z2)  # the plant holds the flywheel at rest exactly through the piece
     error_sq[crossing] = e1 + e2
     z1[crossing] = z2
     ok[crossing] = (bad1 == _CLEAN) & (bad2 == _CLEAN)
@@ -179,6 +194,7 @@ def threshold_on_times(tables: Mapping[Mode, ModeTables], start: FloatArray, act
     return out
 
 
+_EPS = float(np.finfo(float).eps)
 _CLEAN, _CROSSED, _UNSURE = 0, 1, 2  # a piece's status: no event; g crossed zero (bracketed); maybe
 
 
@@ -224,20 +240,23 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     watch[:, :, 1:] += base[:, :, None]
     dev = watch[:, 0, 1:-1] - reference
     error_sq = (dev * dev) @ wunit * tau
-    z1 = z0 + np.einsum("mjb,mb->mj", (z0 @ t.state_op.T).reshape(m, N_AUG, nb), fn[:, :, -1])
+    z1 = z0 + np.matmul((z0 @ t.state_op.T).reshape(m, N_AUG, nb), fn[:, :, -1:])[:, :, 0]
     status = np.zeros(m, dtype=np.intp)
     if not t.events:
         return error_sq, z1, status, _Piece(hz, base, empty, empty)
     g, gd = watch[:, 1::2, :], watch[:, 2::2, :]  # (m, events, points)
     if not check_end:
         g, gd, times = g[:, :, :-1], gd[:, :, :-1], times[:, :-1]
+    nonpositive = g <= 0.0
+    dip = (gd[:, :, :-1] < 0.0) & (gd[:, :, 1:] > 0.0)  # the rate turning from falling to rising
+    if not (nonpositive.any() or dip.any()):
+        return error_sq, z1, status, _Piece(hz, base, empty, empty)  # the common case: clean throughout
     live = tau > 0.0
     # The first point where some event function is <= 0 ...
-    down = np.any(g <= 0.0, axis=1)
+    down = np.any(nonpositive, axis=1)
     first_down = np.where(down.any(axis=1), np.argmax(down, axis=1), g.shape[2])
-    # ... and the first stretch between two points where a dip (the rate turning from
-    # falling to rising) could touch zero unseen: how low g can get there is bounded.
-    dip = (gd[:, :, :-1] < 0.0) & (gd[:, :, 1:] > 0.0)
+    # ... and the first stretch between two points where a dip could touch zero
+    # unseen: how low g can get there is bounded.
     first_dip = np.full(m, g.shape[2])
     if dip.any():
         dt = np.diff(times, axis=1)[:, None, :]
