@@ -30,6 +30,7 @@ PHASES = (("launch", 0.0, 0.40, 600.0), ("hold", 0.40, 0.65, 100.0), ("regenerat
 DEMO_LOAD = 100.0
 TRACKING_SHARE = 0.10  # a phase tracks within 10 % RMS of |setpoint| ...
 RIPPLE_MARGIN = 1.5    # ... or within 1.5 times the ripple floor where that is higher (see ripple_floor)
+POLL_INTERVAL = 0.01   # the monitor takes what its readers hold this often [s]
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,7 @@ MACHINES = {
 class Collected:
     cycles: list[Any] = field(default_factory=list)
     stamps: list[float] = field(default_factory=list)
-    arrivals: list[float] = field(default_factory=list)
+    arrivals: list[float] = field(default_factory=list)  # when this monitor's reader received each [s, system clock]
     lags: list[float] = field(default_factory=list)  # DDS source time less stamp [s]: its drift is the plant's
     output_speeds: dict[int, float] = field(default_factory=dict)  # omega3 [rad/s] at each period's first sample
     last_state: Any = None
@@ -116,7 +117,8 @@ def summarize(data: Collected, duration: float, realtime: bool = True, spring_ra
     timing: dict[str, Any] = {}
     if len(data.stamps) > 2:
         ds = [b - a for a, b in zip(data.stamps, data.stamps[1:], strict=False)]
-        da = sorted(abs(b - a - sum(ds) / len(ds)) for a, b in zip(data.arrivals, data.arrivals[1:], strict=False))
+        mean_step = sum(ds) / len(ds)
+        da = sorted(abs(b - a - mean_step) for a, b in zip(data.arrivals, data.arrivals[1:], strict=False))
         span = data.stamps[-1] - data.stamps[0]
         step = min(ds)
         wall = data.arrivals[-1] - data.arrivals[0]
@@ -239,8 +241,10 @@ def node_commands(args: argparse.Namespace, bag: Path, readers: int) -> dict[str
 class Monitor:
     """A node here: collects the plant's period reports and samples, and shows progress.
 
-    The state is taken raw and drained per wake-up, its few fields read from the
-    bytes (one executor round per sample would fall behind at 1 kHz).
+    Its readers are not served by an executor: :meth:`poll` takes what is queued
+    on them every POLL_INTERVAL. An executor round per message (a thousand a
+    second) took half a core of the two the plant and controller run on. The
+    state is taken raw, its few fields read from the bytes.
     """
 
     def __init__(self, lockstep: bool, quiet: bool) -> None:
@@ -262,17 +266,31 @@ class Monitor:
         self.node = Node("cvt_demo_monitor", parameter_overrides=[])
         # Lockstep: keep-all, so that the plant waits for this summary rather than losing reports.
         qos = LOCKSTEP_STREAM_QOS if lockstep else STREAM_QOS
-        cycles = self.node.create_subscription(CycleReport, "/cvt/cycle", self.data.cycles.append, qos)
-        self.state_type = PlantState
-        self.state_sub = self.node.create_subscription(PlantState, "/cvt/state", self.on_state, STREAM_QOS, raw=True)
-        self.ready = ReadyMarker(self.node, lambda: [cycles, self.state_sub])  # the plant starts once matched
+        # The readers live on a node no executor serves (only the ready marker's is).
+        self.readers = Node("cvt_demo_monitor_readers", parameter_overrides=[])
+        self.cycle_sub = self.readers.create_subscription(CycleReport, "/cvt/cycle", lambda m: None, qos)
+        self.state_sub = self.readers.create_subscription(PlantState, "/cvt/state", lambda m: None, STREAM_QOS,
+                                                          raw=True)
+        self.ready = ReadyMarker(self.node, lambda: [self.cycle_sub, self.state_sub])  # the plant starts once matched
         self.quiet = quiet
         self.shown = 0.0
 
-    def on_state(self, data: bytes, info: Any) -> None:
-        self._take(data, info)
-        for got in self.take_queued(self.state_sub):
-            self._take(*got)
+    def poll(self) -> None:
+        """Take everything queued: the reports, then the samples."""
+        with self.cycle_sub.handle:
+            while (got := self.cycle_sub.handle.take_message(self.cycle_sub.msg_type, False)) is not None:
+                self.data.cycles.append(got[0])
+        while True:
+            taken = 0
+            for data, info in self.take_queued(self.state_sub):
+                self._take(data, info)
+                taken += 1
+            if taken < 500:  # take_queued's batch: a full one may have more behind it
+                return
+
+    def destroy(self) -> None:
+        self.readers.destroy_node()
+        self.node.destroy_node()
 
     def _take(self, data: bytes, info: Any) -> None:
         # A few fields straight from the bytes (the whole record costs a tenth of a core at
@@ -284,7 +302,7 @@ class Monitor:
         d = self.data
         stamp = sec + 1e-9 * nsec
         d.stamps.append(stamp)
-        d.arrivals.append(time.monotonic())
+        d.arrivals.append(info["received_timestamp"] / 1e9)  # not when polled
         d.lags.append(info["source_timestamp"] / 1e9 - stamp)
         d.output_speeds.setdefault(k, w3)
         self.last_raw = data
@@ -312,7 +330,8 @@ class Monitor:
             return
         self.shown = now
         ref = self.data.cycles[-1].torque_reference if self.data.cycles else 0.0
-        recent = sum(1 for t in self.data.arrivals[-3000:] if t > now - 1.0)
+        wall = time.time()
+        recent = sum(1 for t in self.data.arrivals[-3000:] if t > wall - 1.0)
         print(f"  t = {self.elapsed():6.2f} s  spring torque {float(st['spring_torque']):8.1f} N*m (setpoint "
               f"{ref:7.1f})  charge {float(st['flywheel_state_of_charge']):5.1%}  {recent:5d} samples/s  "
               f"overruns {int(st['overruns'])}", file=sys.stderr, flush=True)
@@ -343,7 +362,8 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
                 time.sleep(0.5)
         t0 = time.monotonic()
         while not stop_requested.is_set():
-            rclpy.spin_once(mon.node, timeout_sec=0.05)
+            rclpy.spin_once(mon.node, timeout_sec=POLL_INTERVAL)  # the ready marker, until it is ready
+            mon.poll()
             mon.progress()
             if any(p.poll() is not None for p in procs.values()):
                 print("a node exited early; see " + str(logs), file=sys.stderr)
@@ -356,8 +376,9 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
         codes = {n: stop([procs[n]], STOP_BOUND[n])[0] for n in reversed(procs)}
         try:
             for _ in range(20):  # drain what is already on the wire
-                rclpy.spin_once(mon.node, timeout_sec=0.01)
-            mon.node.destroy_node()
+                time.sleep(0.01)
+                mon.poll()
+            mon.destroy()
         finally:
             rclpy.try_shutdown()
             # The recorder last, once everything it should keep has reached it.
