@@ -21,6 +21,7 @@ from nodes_harness import Nodes, Probe, exe
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 
+from cvt_sim.nodes.controller import GUARD_FACTOR, GUARD_SPARED, GUARD_WINDOW, solve_guard
 from cvt_sim.wire.convert import stamp_ns
 
 
@@ -287,3 +288,12 @@ def test_setpoint_repeats_its_preview_while_simulated_time_stands_still(nodes: N
     # From 0.1 s before simulated time 2.0 s, a second ahead: the profile at the present.
     assert first == pytest.approx(1.9, abs=1e-6) and len(got[-1].torque) == round(1.1 / 0.005) + 1
     probe.close()
+
+
+def test_the_real_time_guard_spares_the_slowest_few_answers() -> None:
+    steady = [0.004] * (GUARD_WINDOW - GUARD_SPARED)
+    assert solve_guard([]) == 0.0
+    # A lone preemption (or two) does not set the period for the next fifty ...
+    assert solve_guard([*steady, *[0.040] * GUARD_SPARED]) == pytest.approx(GUARD_FACTOR * 0.004)
+    # ... a machine that is slow every few answers does.
+    assert solve_guard([*steady[:-1], *[0.040] * (GUARD_SPARED + 1)]) == pytest.approx(GUARD_FACTOR * 0.040)

@@ -70,9 +70,30 @@ PREVIEW_WAIT = 5.0
 MATCH_WAIT = 2.0
 
 SHARES_KEPT = 100_000  # solves whose time share the exit summary reports
+# Real time: the shortest adaptive period is GUARD_FACTOR times the slowest of the last
+# GUARD_WINDOW answers (sample instant to command) but the GUARD_SPARED slowest (see solve_guard).
+GUARD_WINDOW = 50
+GUARD_SPARED = 2
+GUARD_FACTOR = 1.25
 
 # Every setting of the controller, each row with its range (the model's come on top).
 SETTINGS = (*CONTROLLER_FIELDS, *LIMIT_FIELDS, *PERIOD_FIELDS, *PREDICTIVE_FIELDS)
+
+
+def solve_guard(recent: list[float]) -> float:
+    """The shortest period [s] a real-time controller whose recent answers took these times [s]
+    (from the answered sample's instant to the command) may choose.
+
+    An answer to the first sample of a period is the command for the next one, so
+    it has a whole period: the next period must outlast the next answer. The
+    margin covers their spread; the slowest few are spared, so that one preemption
+    on a busy machine does not lengthen the next fifty periods (it may make one
+    command late, which the plant counts and runs from the next boundary).
+    """
+    if not recent:
+        return 0.0
+    ranked = sorted(recent)
+    return GUARD_FACTOR * ranked[max(len(ranked) - 1 - GUARD_SPARED, 0)]
 
 
 class ControllerNode(CvtNode):
@@ -346,13 +367,17 @@ class ControllerNode(CvtNode):
         if len(self.solve_shares) > 2 * SHARES_KEPT:
             del self.solve_shares[:-SHARES_KEPT]
         # Real time: a command must be ready before its boundary (lockstep waits for
-        # it), so the adaptive period stays above 2.5 times the slowest recent solve,
-        # and a solve that took most of what was left is reported.
+        # it), so the adaptive period stays above the guard (solve_guard), and a solve
+        # that took most of what was left is reported.
         left = self.current.period - float(msg.time_in_period)
         if not self.sim_time:
-            self.recent_solves.append(self.ctrl.last_solve_time)
-            del self.recent_solves[:-50]
-            self.ctrl.period_floor = 2.5 * max(self.recent_solves)
+            # From the sample's instant, so that the wait for it to arrive and be taken
+            # counts too (on a busy machine as much as the solve); at least the solve (a
+            # plant on another host whose clock runs ahead).
+            since = (self.get_clock().now().nanoseconds - msg.stamp_ns) / 1e9
+            self.recent_solves.append(max(self.ctrl.last_solve_time, since))
+            del self.recent_solves[:-GUARD_WINDOW]
+            self.ctrl.period_floor = solve_guard(self.recent_solves)
         if not self.sim_time and self.ctrl.last_solve_time > 0.5 * left:
             self.log.warn("slow_solve", f"{s.strategy.value}: a solve took {self.ctrl.last_solve_time * 1e3:.1f} ms of "
                           f"the {left * 1e3:.1f} ms left in the period (worst so far "
