@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
 from cvt_sim.model import Parameters, Plant, PwmCommand
 from cvt_sim.model.batch import predict_periods
-from cvt_sim.model.control import minimize_on_grid, optimal_on_time
+from cvt_sim.model.control import minimize_on_grid, minimize_on_grids, optimal_on_time
 from cvt_sim.model.modes import N_STATE, Actuator
 
 MACHINES = {"paper": {}, "light damper": {"damping_rate": 0.9162}}
@@ -112,3 +114,25 @@ def test_a_pulse_that_drains_the_flywheel_to_rest_is_predicted(machine: str) -> 
         assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
         assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-11, atol=1e-12)
     assert stalled == 3, "the three long pulses stall the flywheel"
+
+
+@pytest.mark.parametrize(("name", "f", "x_min"), [
+    # smooth, with a cubic term that moves a parabola's vertex off the minimum
+    ("smooth", lambda x: (x - 0.3141) ** 2 * (1.0 + 2.0 * x), 0.3141),
+    # a kink at the minimum: no parabola fits there
+    ("kink", lambda x: np.abs(x - 0.2718) + 0.1 * (x - 0.2718) ** 2, 0.2718),
+    # steep on one side of the minimum, flat on the other (an event's onset)
+    ("onset", lambda x: np.where(x < 0.6, (0.6 - x) * 5.0, 0.0) + (x - 0.6) ** 2, 0.6),
+])
+def test_grid_search_finds_the_minimum_to_its_tolerance(name: str, f: Any, x_min: float) -> None:
+    calls = []
+
+    def cost(xs: np.ndarray) -> np.ndarray:
+        calls.append(xs.size)
+        return np.asarray(f(xs), dtype=float)
+
+    x, v = minimize_on_grids(cost, 0.0, 1.0, 24, xatol=1e-9, refine=32)
+    assert abs(x - x_min) <= 2e-9, (name, x - x_min)
+    assert v == pytest.approx(float(f(np.array([x]))[0]), rel=1e-15, abs=0)
+    if name == "smooth":  # a parabola's vertex skips rounds a grid alone needs (six)
+        assert len(calls) <= 4, calls

@@ -99,26 +99,73 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
 
     A grid of n + 1 points, then grids of ``refine`` + 1 points on the two
     cells around the best point so far, until a cell is narrower than ``xatol``
-    (or after ``rounds`` of them).
+    (or after ``rounds`` of them). Where the cost is smooth around an interior
+    best point, the next grid instead spans only the uncertainty of its
+    parabola's vertex (:func:`_vertex`), which skips the rounds a grid needs to
+    get there; a grid so placed that does not hold the minimum is followed by
+    the usual one.
     """
     xs = np.linspace(lo, hi, n + 1)
     vals = cost(xs)
     i = int(np.argmin(vals))
     best_x, best_v = float(xs[i]), float(vals[i])
-    step = (hi - lo) / n if n else 0.0
+    cell = (hi - lo) / n if n else 0.0
+    a, b, guessed = _next_grid(xs, vals, i, best_x, cell, refine, xatol)
     for _ in range(rounds):
-        if step <= xatol:
+        if cell <= xatol:
             break
-        a, b = max(best_x - step, lo), min(best_x + step, hi)
+        a, b = max(a, lo), min(b, hi)
         if b <= a:
             break
         xs = np.linspace(a, b, refine + 1)
         vals = cost(xs)
         i = int(np.argmin(vals))
-        if vals[i] < best_v:
+        improved = vals[i] < best_v
+        if improved:
             best_x, best_v = float(xs[i]), float(vals[i])
-        step = (b - a) / refine
+        if guessed and not (improved and 0 < i < refine):
+            # A vertex's grid without the minimum inside it: the cells around the best point.
+            a, b, guessed = best_x - cell, best_x + cell, False
+            continue
+        cell = (b - a) / refine
+        a, b, guessed = _next_grid(xs, vals, i, best_x, cell, refine, xatol)
     return best_x, best_v
+
+
+def _next_grid(xs: FloatArray, vals: FloatArray, i: int, best_x: float, cell: float, refine: int,
+               xatol: float) -> tuple[float, float, bool]:
+    """The span of the next grid: the two cells around the best point, or less around a vertex
+    (then True)."""
+    guess = _vertex(xs, vals, i) if float(xs[i]) == best_x else None
+    if guess is not None:
+        centre, spread = guess
+        half = max(spread, 0.5 * refine * xatol)  # no finer than the final grid needs
+        if half < cell:
+            return centre - half, centre + half, True
+    return best_x - cell, best_x + cell, False
+
+
+def _vertex(xs: FloatArray, vals: FloatArray, i: int) -> tuple[float, float] | None:
+    """The vertex of the parabola through point i and its neighbours, and a bound on its error.
+
+    The same vertex from the points two cells away differs by about three times
+    the first one's error (it falls with the spacing squared): four times that
+    difference is the half-width returned. None where the points are not convex
+    on both spacings or too few.
+    """
+    if not 2 <= i <= xs.size - 3:
+        return None
+    h = float(xs[i + 1] - xs[i])
+    f0 = float(vals[i])
+    c1 = float(vals[i + 1] - 2.0 * f0 + vals[i - 1])
+    c2 = float(vals[i + 2] - 2.0 * f0 + vals[i - 2])
+    if not (c1 > 0.0 and c2 > 0.0):
+        return None
+    near = float(xs[i]) + 0.5 * h * float(vals[i - 1] - vals[i + 1]) / c1
+    far = float(xs[i]) + h * float(vals[i - 2] - vals[i + 2]) / c2
+    if not abs(near - float(xs[i])) <= h:
+        return None
+    return near, 4.0 * abs(near - far)
 
 
 def minimize_on_grid(cost: Cost, lo: float, hi: float, n: int, *,
