@@ -111,7 +111,7 @@ class ControllerNode(CvtNode):
         self.preview_waits = 0
         self.preview_stalled = False  # a wait timed out: none again until a preview arrives
         self.solves = 0
-        self.recent_solves: list[float] = []
+        self.recent_answers: list[float] = []  # real time: the last answers, sample instant to command [s]
         self.solve_shares: list[float] = []  # each solve's time per period it decided [-], the last SHARES_KEPT
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.previewed = 0  # solves that had a preview covering their horizon
@@ -375,9 +375,9 @@ class ControllerNode(CvtNode):
             # counts too (on a busy machine as much as the solve); at least the solve (a
             # plant on another host whose clock runs ahead).
             since = (self.get_clock().now().nanoseconds - msg.stamp_ns) / 1e9
-            self.recent_solves.append(max(self.ctrl.last_solve_time, since))
-            del self.recent_solves[:-GUARD_WINDOW]
-            self.ctrl.period_floor = solve_guard(self.recent_solves)
+            self.recent_answers.append(max(self.ctrl.last_solve_time, since))
+            del self.recent_answers[:-GUARD_WINDOW]
+            self.ctrl.period_floor = solve_guard(self.recent_answers)
         if not self.sim_time and self.ctrl.last_solve_time > 0.5 * left:
             self.log.warn("slow_solve", f"{s.strategy.value}: a solve took {self.ctrl.last_solve_time * 1e3:.1f} ms of "
                           f"the {left * 1e3:.1f} ms left in the period (worst so far "
