@@ -272,7 +272,9 @@ def test_setpoint_flood_at_10_khz_does_not_hold_the_loop_back(nodes: Nodes, prob
     probe.spin_until(lambda: False, 0.3)
     after = probe.states[-1]
     during = probe.cycles[since:]
-    assert rate > 8000, rate
+    # The flooder paces itself at 10 kHz; on one busy core over UDP it managed 6.7 kHz. Either is
+    # a flood: the setpoint node publishes at most 1 kHz (20 Hz by default), the plant here 200 Hz.
+    assert rate > 4000, rate
     assert len(during) >= 70  # 4 s of 50 ms periods, each one reported
     assert all(c.torque_reference == 600.0 for c in during), \
         [(c.period_index, c.torque_reference, c.actuator) for c in during if c.torque_reference != 600.0]
