@@ -277,16 +277,9 @@ class Monitor:
 
     def poll(self) -> None:
         """Take everything queued: the reports, then the samples."""
-        with self.cycle_sub.handle:
-            while (got := self.cycle_sub.handle.take_message(self.cycle_sub.msg_type, False)) is not None:
-                self.data.cycles.append(got[0])
-        while True:
-            taken = 0
-            for data, info in self.take_queued(self.state_sub):
-                self._take(data, info)
-                taken += 1
-            if taken < 500:  # take_queued's batch: a full one may have more behind it
-                return
+        self.data.cycles.extend(msg for msg, _ in self.take_queued(self.cycle_sub, None, raw=False))
+        for data, info in self.take_queued(self.state_sub, None):
+            self._take(data, info)
 
     def destroy(self) -> None:
         self.readers.destroy_node()

@@ -13,6 +13,7 @@ from __future__ import annotations
 import difflib
 import faulthandler
 import gc
+import itertools
 import math
 import signal
 import sys
@@ -133,12 +134,13 @@ class CvtNode(Node):
                              f"see `ros2 param describe` or the README for the declared ones")
 
 
-def take_queued(sub: Any, limit: int = 500) -> Iterator[tuple[bytes, Any]]:
-    """(bytes, info) of what is queued on a raw subscription, at most ``limit`` (then back to the
-    executor: a stream faster than its reader must not keep one callback going for ever)."""
+def take_queued(sub: Any, limit: int | None = 500, *, raw: bool = True) -> Iterator[tuple[Any, Any]]:
+    """(bytes, info) of what is queued on a subscription (``raw`` False: (message, info)), at most
+    ``limit`` (then back to the executor: a stream faster than its reader must not keep one
+    callback going for ever); ``limit`` None takes until the queue is empty (a poller's drain)."""
     with sub.handle:
-        for _ in range(limit):
-            got = sub.handle.take_message(sub.msg_type, True)
+        for _ in range(limit) if limit is not None else itertools.count():
+            got = sub.handle.take_message(sub.msg_type, raw)
             if got is None:
                 return
             yield got
