@@ -20,7 +20,10 @@ _BEFORE = pytest.StashKey[set[str]]()
 
 
 def _fastdds_files() -> set[str]:
-    return {p.name for p in SHM.glob("*fastdds_*")} if SHM.is_dir() else set()
+    # Fast DDS 3 (Kilted) names them fastdds_*, Fast DDS 2 (Jazzy) fastrtps_*; semaphores get a sem. prefix.
+    if not SHM.is_dir():
+        return set()
+    return {p.name for pattern in ("*fastdds_*", "*fastrtps_*") for p in SHM.glob(pattern)}
 
 
 def _in_use() -> set[str]:
