@@ -78,6 +78,25 @@ def test_a_release_in_the_period_is_predicted_and_anything_after_it_is_left_to_t
         assert released >= 3, "the short pulses here release within the period"
 
 
+@pytest.mark.parametrize("actuator", [Actuator.CLUTCH, Actuator.BRAKE])
+def test_a_period_that_coasts_in_free_is_predicted(actuator: Actuator) -> None:
+    # The spring unwound while the car rolls (FREE): no pulse, or one so short it leaves
+    # the spring as it was, coasts the period in FREE.
+    params = Parameters().replace(load_torque=100.0, damping_rate=0.9162, initial_output_speed=10.0)
+    plant = Plant(params, PwmCommand(period=0.01))
+    assert plant.mode.name == "FREE"
+    ons = np.array([0.0, 1e-7, 5e-5])
+    ref = 100.0 if actuator is Actuator.CLUTCH else -100.0
+    b = predict_periods(plant.tables, plant.augmented_state(), actuator, ons, 0.01, ref)
+    assert b.exact[0], "a period in FREE throughout is the batch's, not left to the plant"
+    for i, u in enumerate(ons.tolist()):
+        if not b.exact[i]:
+            continue
+        err, state = _sequential(plant, PwmCommand(actuator, u, 0.01, ref))
+        assert b.tracking_error[i] == pytest.approx(err, rel=1e-12)
+        assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("machine", MACHINES)
 def test_optimal_on_time_finds_the_sequential_searchs_minimum(machine: str) -> None:
     rng = np.random.default_rng(3)
@@ -117,9 +136,9 @@ def test_a_pulse_that_drains_the_flywheel_to_rest_is_predicted(machine: str) -> 
 
 
 @pytest.mark.parametrize(("name", "f", "x_min"), [
-    # smooth, with a cubic term that moves a parabola's vertex off the minimum
+    # smooth, with a cubic term: no parabola's vertex is the minimum
     ("smooth", lambda x: (x - 0.3141) ** 2 * (1.0 + 2.0 * x), 0.3141),
-    # a kink at the minimum: no parabola fits there
+    # a kink at the minimum: no cubic fits there, and the slopes jump
     ("kink", lambda x: np.abs(x - 0.2718) + 0.1 * (x - 0.2718) ** 2, 0.2718),
     # steep on one side of the minimum, flat on the other (an event's onset)
     ("onset", lambda x: np.where(x < 0.6, (0.6 - x) * 5.0, 0.0) + (x - 0.6) ** 2, 0.6),
@@ -134,5 +153,5 @@ def test_grid_search_finds_the_minimum_to_its_tolerance(name: str, f: Any, x_min
     x, v = minimize_on_grids(cost, 0.0, 1.0, 24, xatol=1e-9, refine=32)
     assert abs(x - x_min) <= 2e-9, (name, x - x_min)
     assert v == pytest.approx(float(f(np.array([x]))[0]), rel=1e-15, abs=0)
-    if name == "smooth":  # a parabola's vertex skips rounds a grid alone needs (six)
+    if name == "smooth":  # the slopes' cubic skips rounds a grid alone needs (six)
         assert len(calls) <= 4, calls

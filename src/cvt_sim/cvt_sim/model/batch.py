@@ -4,9 +4,10 @@ A controller deciding an on-time asks the same question many times: from
 this state, what does one period with on-time t do? :meth:`Plant.predict_period`
 answers one t at a time with the plant's full bookkeeping (60-150 us each).
 Here the answer for m candidates comes from the mode tables directly: the
-pulse (ENGAGED or BRAKED for t), then the mode the switch-off leaves (HELD
-or RELEASED) for the rest of the period, each piece's ∫(y - r)² by the
-propagator's Gauss rule and its end state from one basis evaluation.
+pulse (ENGAGED or BRAKED for t), then the mode the switch-off leaves (HELD,
+RELEASED, or FREE where the spring is unwound) for the rest of the period,
+each piece's ∫(y - r)² by the propagator's Gauss rule and its end state from
+one basis evaluation.
 
 Each piece may meet its mode's one state event: the ratchet or the
 over-running clutch letting go (HELD or RELEASED -> FREE), or the flywheel
@@ -14,10 +15,11 @@ drained to rest in the pulse (ENGAGED -> STALLED). The event's instant is
 located by Newton's method on the exact solution, and the event's mode runs
 the rest of the piece. A candidate is ``exact`` only when nothing this leaves
 out can happen in it: each piece's event functions stay positive at the ends
-and on every node, with no dip between two nodes that could reach zero. The
-rest (a second event, a switch-off into FREE, a pulse from a flywheel at
-rest) are the caller's to predict the sequential way. Both are exact, so they
-agree to rounding (tests compare them).
+and on every node, with no dip between two nodes that could reach zero (in
+FREE, where either of two events could come first, neither may come). The
+rest (a second event, an event in FREE, a pulse from a flywheel at rest) are
+the caller's to predict the sequential way. Both are exact, so they agree to
+rounding (tests compare them).
 """
 
 from __future__ import annotations
@@ -80,11 +82,14 @@ def predict_periods(tables: Mapping[Mode, ModeTables], start: FloatArray, actuat
     error_sq = err_on.copy()
     end = z_sw.copy()
     rest = t_off > 0.0
-    exact &= ~rest | (np.abs(delta) > tol)  # a switch-off into FREE is left to the plant
-    for mode, mask in ((Mode.HELD, rest & (delta > tol)), (Mode.RELEASED, rest & (delta < -tol))):
+    free = np.abs(delta) <= tol
+    for mode, mask in ((Mode.HELD, rest & (delta > tol)), (Mode.RELEASED, rest & (delta < -tol)),
+                       (Mode.FREE, rest & free)):
         idx = np.flatnonzero(mask)
         if idx.size:
-            e, z1, ok = _event_piece(tables, mode, z_sw[idx], t_off[idx], reference)
+            z_off = z_sw[idx]
+            _snap(mode, z_off)  # FREE: delta = 0 exactly, as the plant settles it
+            e, z1, ok = _event_piece(tables, mode, z_off, t_off[idx], reference)
             error_sq[idx] += e
             end[idx] = z1
             exact[idx] &= ok

@@ -9,6 +9,7 @@ leave it untouched.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -66,15 +67,17 @@ def optimal_on_time(model: Plant, reference: float, *, period: float | None = No
     """
     period = model.command.period if period is None else period
     hi = period if max_on_time is None else min(max_on_time, period)
-    costs = batch_costs(model, actuator, period, reference)
-    return minimize_on_grids(costs, 0.0, hi, grid, xatol=xatol, refine=32)
+    # The square is searched: a smooth function of the on-time, where its root has a cusp at a zero.
+    squares = batch_squares(model, actuator, period, reference)
+    on, square = minimize_on_grids(squares, 0.0, hi, grid, xatol=xatol, refine=16)
+    return on, math.sqrt(max(square, 0.0))
 
 
 BatchCost = Callable[[FloatArray], FloatArray]
 
 
-def batch_costs(model: Plant, actuator: Actuator, period: float, reference: float) -> BatchCost:
-    """Tracking errors of one period for an array of on-times [s], from the model's state.
+def batch_squares(model: Plant, actuator: Actuator, period: float, reference: float) -> BatchCost:
+    """∫(y - reference)² over one period [N^2*m^2*s] for an array of on-times [s], from the model's state.
 
     Batched where the two-piece prediction holds; the rest (a state event in
     the period) one by one with the plant's exact event location.
@@ -85,9 +88,10 @@ def batch_costs(model: Plant, actuator: Actuator, period: float, reference: floa
     def cost(on_times: FloatArray) -> FloatArray:
         on = np.clip(on_times, 0.0, period)
         b = predict_periods(tables, z0, actuator, on, period, reference)
-        out = b.tracking_error
+        out = b.error_sq
         for i in np.flatnonzero(~b.exact).tolist():
-            out[i] = model.predict_period(PwmCommand(actuator, float(on[i]), period, reference)).tracking_error
+            err = model.predict_period(PwmCommand(actuator, float(on[i]), period, reference)).tracking_error
+            out[i] = err * err
         return out
 
     return cost
@@ -97,75 +101,138 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
                       refine: int = 16, rounds: int = 100) -> tuple[float, float]:
     """Global-then-local minimum of a scalar cost on [lo, hi], every step one batch.
 
-    A grid of n + 1 points, then grids of ``refine`` + 1 points on the two
-    cells around the best point so far, until a cell is narrower than ``xatol``
-    (or after ``rounds`` of them). Where the cost is smooth around an interior
-    best point, the next grid instead spans only the uncertainty of its
-    parabola's vertex (:func:`_vertex`), which skips the rounds a grid needs to
-    get there; a grid so placed that does not hold the minimum is followed by
-    the usual one.
+    A grid of n + 1 points, then grids of ``refine`` + 1 points inside the cell
+    that holds the minimum, until a cell is narrower than ``xatol`` (or after
+    ``rounds`` of them). Each grid but the last also carries every point's slope,
+    from a second point a small step away in the same batch. The slopes' signs
+    pick the cell beside the best point that holds the minimum, and the cubic
+    through that cell's ends (values and slopes) places the next grid on its
+    lowest point, spanning only that estimate's uncertainty (:func:`_in_cell`).
+    A minimum at an end of [lo, hi] whose slope points out of it ends the search
+    there. A grid so placed whose best point is an edge is followed by a grid of
+    the rest of the cell beyond that edge; where the slopes do not tell, the
+    cells around the best point are next.
     """
     xs = np.linspace(lo, hi, n + 1)
-    vals = cost(xs)
+    slopes: FloatArray | None
+    vals, slopes = _sloped(cost, xs, lo, hi)
     i = int(np.argmin(vals))
     best_x, best_v = float(xs[i]), float(vals[i])
     cell = (hi - lo) / n if n else 0.0
-    a, b, guessed = _next_grid(xs, vals, i, best_x, cell, refine, xatol)
+    bracket: tuple[float, float] | None = None
     for _ in range(rounds):
-        if cell <= xatol:
-            break
+        on_edge = i in (0, xs.size - 1) and float(xs[i]) == best_x and best_x not in (lo, hi)
+        if on_edge and bracket is not None and bracket[0] < best_x < bracket[1]:
+            # The cubic's estimate was off: the minimum lies between this edge and the cell's end.
+            a, b = (bracket[0], best_x) if i == 0 else (best_x, bracket[1])
+            bracket = None
+        elif slopes is None or cell <= xatol:
+            if not on_edge:
+                break
+            # A grid at the tolerance with its best point on an edge: the minimum may lie beyond.
+            a, b = best_x - 16.0 * cell, best_x + 16.0 * cell
+        else:
+            span = _in_cell(xs, vals, slopes, i, best_x, lo, hi, refine, xatol)
+            if span is None:
+                break  # a minimum at an end of [lo, hi]
+            a, b, bracket = span if span[2] is not None else (best_x - cell, best_x + cell, None)
         a, b = max(a, lo), min(b, hi)
         if b <= a:
             break
-        xs = np.linspace(a, b, refine + 1)
-        vals = cost(xs)
-        i = int(np.argmin(vals))
-        improved = vals[i] < best_v
-        if improved:
-            best_x, best_v = float(xs[i]), float(vals[i])
-        if guessed and not (improved and 0 < i < refine):
-            # A vertex's grid without the minimum inside it: the cells around the best point.
-            a, b, guessed = best_x - cell, best_x + cell, False
-            continue
         cell = (b - a) / refine
-        a, b, guessed = _next_grid(xs, vals, i, best_x, cell, refine, xatol)
+        xs = np.linspace(a, b, refine + 1)
+        if cell <= xatol * (1.0 + 1e-9):  # the last grid needs no slopes
+            vals, slopes = cost(xs), None
+        else:
+            vals, slopes = _sloped(cost, xs, lo, hi)
+        i = int(np.argmin(vals))
+        if vals[i] < best_v:
+            best_x, best_v = float(xs[i]), float(vals[i])
     return best_x, best_v
 
 
-def _next_grid(xs: FloatArray, vals: FloatArray, i: int, best_x: float, cell: float, refine: int,
-               xatol: float) -> tuple[float, float, bool]:
-    """The span of the next grid: the two cells around the best point, or less around a vertex
-    (then True)."""
-    guess = _vertex(xs, vals, i) if float(xs[i]) == best_x else None
-    if guess is not None:
-        centre, spread = guess
-        half = max(spread, 0.5 * refine * xatol)  # no finer than the final grid needs
-        if half < cell:
-            return centre - half, centre + half, True
-    return best_x - cell, best_x + cell, False
+def _sloped(cost: BatchCost, xs: FloatArray, lo: float, hi: float) -> tuple[FloatArray, FloatArray]:
+    """The cost at xs and its slope there, from one batch with a partner point per x.
 
-
-def _vertex(xs: FloatArray, vals: FloatArray, i: int) -> tuple[float, float] | None:
-    """The vertex of the parabola through point i and its neighbours, and a bound on its error.
-
-    The same vertex from the points two cells away differs by about three times
-    the first one's error (it falls with the spacing squared): four times that
-    difference is the half-width returned. None where the points are not convex
-    on both spacings or too few.
+    The partner lies 1e-3 of the spacing away (inward at hi): far enough that the
+    cost's rounding (an event located to 1e-13 s) stays small in the difference,
+    near enough that the slope half a step over moves an estimate by 5e-4 of the
+    spacing.
     """
-    if not 2 <= i <= xs.size - 3:
-        return None
-    h = float(xs[i + 1] - xs[i])
-    f0 = float(vals[i])
-    c1 = float(vals[i + 1] - 2.0 * f0 + vals[i - 1])
-    c2 = float(vals[i + 2] - 2.0 * f0 + vals[i - 2])
-    if not (c1 > 0.0 and c2 > 0.0):
-        return None
-    near = float(xs[i]) + 0.5 * h * float(vals[i - 1] - vals[i + 1]) / c1
-    far = float(xs[i]) + h * float(vals[i - 2] - vals[i + 2]) / c2
-    if not abs(near - float(xs[i])) <= h:
-        return None
-    return near, 4.0 * abs(near - far)
+    m = xs.size
+    h = float(xs[1] - xs[0]) if m > 1 else hi - lo
+    step = max(1e-3 * h, 1e-12 * max(abs(lo), abs(hi), hi - lo))
+    partner = np.where(xs + step <= hi, xs + step, xs - step)
+    both = cost(np.concatenate([xs, partner]))
+    vals = both[:m]
+    return vals, (both[m:] - vals) / (partner - xs)
+
+
+def _in_cell(xs: FloatArray, vals: FloatArray, slopes: FloatArray, i: int, best_x: float, lo: float,
+             hi: float, refine: int, xatol: float) -> tuple[float, float, tuple[float, float] | None] | None:
+    """Where the next grid goes, from a sloped grid whose point i is its lowest.
+
+    (a, b, cell): around the lowest point of the cubic in the cell beside point i
+    that its slope points into, within that cell; (0, 0, None): the usual cells
+    around the best point (an earlier grid holds it, or the slopes do not tell);
+    None: the minimum is an end of [lo, hi] (its slope points out, and the cubic
+    in the cell beside it has no lower point).
+    """
+    usual = (0.0, 0.0, None)
+    last = xs.size - 1
+    if float(xs[i]) != best_x or last < 1:
+        return usual
+    if slopes[i] > 0.0:
+        k = max(i - 1, 0)
+    elif slopes[i] < 0.0:
+        k = min(i, last - 1)
+    else:
+        return usual
+    x0, x1 = float(xs[k]), float(xs[k + 1])
+    f0, f1, d0, d1 = float(vals[k]), float(vals[k + 1]), float(slopes[k]), float(slopes[k + 1])
+    x, s = _cubic_minimum(x0, x1, f0, f1, d0, d1)
+    if s in (0.0, 1.0):
+        end = x0 if s == 0.0 else x1
+        return None if end == best_x and end in (lo, hi) else usual
+    # The spread of lower-order estimates bounds the cubic's error where the cost is smooth,
+    # and widens the grid where it is not (a kink, an event's onset in the cell).
+    others = _lower_order_minima(x0, x1, f0, f1, d0, d1)
+    spread = max(abs(e - x) for e in others)
+    # Within the cell, but never closer to the estimate than the last grid's half-width: a slope's
+    # sign a fraction of xatol from the minimum is rounding's to decide.
+    floor = 0.5 * refine * xatol
+    half = max(2.0 * spread, floor)
+    return max(x0 - floor, x - half), min(x1 + floor, x + half), (x0, x1)
+
+
+def _cubic_minimum(x0: float, x1: float, f0: float, f1: float, d0: float, d1: float) -> tuple[float, float]:
+    """The lowest point of the cubic with values f and slopes d at x0 < x1: (x, its place s in [0, 1])."""
+    h = x1 - x0
+    b, c, e = d0 * h, 3.0 * (f1 - f0) - (2.0 * d0 + d1) * h, 2.0 * (f0 - f1) + (d0 + d1) * h
+    places = [0.0, 1.0]
+    # Roots of p'(s) = b + 2c s + 3e s^2, in the form that does not cancel.
+    qa, qb = 3.0 * e, 2.0 * c
+    disc = qb * qb - 4.0 * qa * b
+    if qa != 0.0 and disc >= 0.0:
+        q = -0.5 * (qb + math.copysign(math.sqrt(disc), qb))
+        places += [r for r in ((q / qa), (b / q if q != 0.0 else -1.0)) if 0.0 < r < 1.0]
+    elif qa == 0.0 and qb != 0.0 and 0.0 < -b / qb < 1.0:
+        places.append(-b / qb)
+    s = min(places, key=lambda r: f0 + r * (b + r * (c + r * e)))
+    return x0 + s * h, s
+
+
+def _lower_order_minima(x0: float, x1: float, f0: float, f1: float, d0: float, d1: float) -> list[float]:
+    """Three coarser estimates of the minimum in [x0, x1]: the slopes' secant root, and the vertices
+    of the parabolas through both values and the slope at either end (each clipped to the cell)."""
+    h = x1 - x0
+    out = [x0 - d0 * h / (d1 - d0) if d1 != d0 else x0]
+    left, right = f1 - f0 - d0 * h, f0 - f1 + d1 * h  # the parabolas' curvatures (times h^2)
+    if left > 0.0:
+        out.append(x0 - 0.5 * d0 * h * h / left)
+    if right > 0.0:
+        out.append(x1 - 0.5 * d1 * h * h / right)
+    return [min(max(e, x0), x1) for e in out]
 
 
 def minimize_on_grid(cost: Cost, lo: float, hi: float, n: int, *,
