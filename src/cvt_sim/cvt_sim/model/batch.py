@@ -118,7 +118,8 @@ def _event_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, 
     # The event's instant, from the bracket the scan found, by Newton's method on the exact g.
     hz, a, b = piece.hz[crossing], piece.before[crossing], piece.at[crossing]
     g, gd = hz[:, 1, :], hz[:, 2, :]
-    te = _newton(t.prop, piece.base[crossing, 1], g, piece.base[crossing, 2], gd, a, b)
+    te = _newton(t.prop, piece.base[crossing, 1], g, piece.base[crossing, 2], gd, a, b,
+                 piece.g_before[crossing], piece.g_at[crossing])
     e1, z_e, bad1, _ = _piece(t, z0[crossing], te, reference, check_end=False)
     (target,) = {ev.target for ev in t.events}
     _snap(target, z_e)  # as the plant's event handling makes it
@@ -132,15 +133,15 @@ def _event_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, 
 
 
 def _newton(prop: ModePropagator, v0: FloatArray, hv: FloatArray, d0: FloatArray, hd: FloatArray, a: FloatArray,
-            b: FloatArray) -> FloatArray:
-    """The root in [a, b] of v(t) = v0 + hv . basis(t), v(a) and v(b) of opposite signs [s].
+            b: FloatArray, va: FloatArray, vb: FloatArray) -> FloatArray:
+    """The root in [a, b] of v(t) = v0 + hv . basis(t), given v(a) = va and v(b) = vb of
+    opposite signs (or vb = 0) [s].
 
-    Newton's steps on the exact v and its rate (d0 + hd . basis), kept inside the
-    shrinking bracket (else bisection), to 1e-13 s.
+    From the secant's root, Newton's steps on the exact v and its rate (d0 + hd . basis),
+    kept inside the shrinking bracket (else bisection), to 1e-13 s.
     """
-    f = prop.basis_rows(a)
-    neg_a = v0 + np.einsum("mb,bm->m", hv, f) < 0.0  # the sign on the bracket's left
-    x = 0.5 * (a + b)
+    neg_a = va < 0.0  # the sign on the bracket's left
+    x = a + (b - a) * (va / (va - vb))
     for _ in range(60):
         f = prop.basis_rows(x)
         v = v0 + np.einsum("mb,bm->m", hv, f)
@@ -192,9 +193,12 @@ def threshold_on_times(tables: Mapping[Mode, ModeTables], start: FloatArray, act
     todo = np.flatnonzero(crossed[np.arange(m), k] & (out > 0.0))
     if todo.size == 0:
         return out
-    a = np.where(k[todo] > 0, grid[np.maximum(k[todo] - 1, 0)], 0.0)
-    b = grid[k[todo]]
-    x = _newton(prop, sign * (y0[todo] - level), sign * hy[todo], sign * d0[todo], sign * hd[todo], a, b)
+    kt = k[todo]
+    a = np.where(kt > 0, grid[np.maximum(kt - 1, 0)], 0.0)
+    b = grid[kt]
+    v0 = sign * (y0[todo] - level)
+    va = np.where(kt > 0, excess[todo, np.maximum(kt - 1, 0)], v0)
+    x = _newton(prop, v0, sign * hy[todo], sign * d0[todo], sign * hd[todo], a, b, va, excess[todo, kt])
     out[todo] = x
     return out
 
@@ -211,6 +215,8 @@ class _Piece:
     base: FloatArray    # (m, watch rows): their values at the piece's start
     before: FloatArray  # (m,): the last point with g > 0 before the first crossing [s]
     at: FloatArray      # (m,): the first point with g <= 0 [s]
+    g_before: FloatArray  # (m,): g there
+    g_at: FloatArray      # (m,): and there
 
 
 def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
@@ -228,7 +234,7 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     empty = np.zeros(m)
     if m == 0:
         return empty, z0.copy(), np.zeros(0, dtype=np.intp), _Piece(np.zeros((0, 0, nb)), np.zeros((0, 0)),
-                                                                     empty, empty)
+                                                                     empty, empty, empty, empty)
     unit, wunit = prop.unit_rule(float(tau.max()))
     q = unit.size
     # Every node of the rule, then the piece's end, as times from its start.
@@ -248,14 +254,14 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     z1 = z0 + np.matmul((z0 @ t.state_op.T).reshape(m, N_AUG, nb), fn[:, :, -1:])[:, :, 0]
     status = np.zeros(m, dtype=np.intp)
     if not t.events:
-        return error_sq, z1, status, _Piece(hz, base, empty, empty)
+        return error_sq, z1, status, _Piece(hz, base, empty, empty, empty, empty)
     g, gd = watch[:, 1::2, :], watch[:, 2::2, :]  # (m, events, points)
     if not check_end:
         g, gd, times = g[:, :, :-1], gd[:, :, :-1], times[:, :-1]
     nonpositive = g <= 0.0
     dip = (gd[:, :, :-1] < 0.0) & (gd[:, :, 1:] > 0.0)  # the rate turning from falling to rising
     if not (nonpositive.any() or dip.any()):
-        return error_sq, z1, status, _Piece(hz, base, empty, empty)  # the common case: clean throughout
+        return error_sq, z1, status, _Piece(hz, base, empty, empty, empty, empty)  # the common case: clean
     live = tau > 0.0
     # The first point where some event function is <= 0 ...
     down = np.any(nonpositive, axis=1)
@@ -277,9 +283,8 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     status[live & (first_down == 0)] = _UNSURE  # at its own boundary already
     k = np.minimum(first_down, n_pts - 1)
     rows = np.arange(m)
-    before = times[rows, np.maximum(k - 1, 0)]
-    at = times[rows, k]
-    return error_sq, z1, status, _Piece(hz, base, before, at)
+    km = np.maximum(k - 1, 0)
+    return error_sq, z1, status, _Piece(hz, base, times[rows, km], times[rows, k], g[rows, 0, km], g[rows, 0, k])
 
 
 __all__ = ["BatchPrediction", "predict_periods", "threshold_on_times"]
