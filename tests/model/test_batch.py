@@ -116,6 +116,24 @@ def test_optimal_on_time_finds_the_sequential_searchs_minimum(machine: str) -> N
             assert cost <= old_cost * (1.0 + 1e-12)  # and no worse than Brent on the same grid
 
 
+@pytest.mark.parametrize("reference", [100.0, 300.0])
+def test_optimal_on_time_from_an_unwound_spring_finds_the_pulse_that_winds_it(reference: float) -> None:
+    # The demo's hold: the car rolls on an unwound spring. Pulses too short to hold the spring
+    # cost as much as none, so the cost is flat from 0 before its dip, all inside the grid's
+    # first cell: a search that trusts the flat end keeps the clutch off all period.
+    params = Parameters().replace(load_torque=100.0, damping_rate=0.9162, initial_output_speed=10.0)
+    plant = Plant(params, PwmCommand(period=0.01))
+    on, cost = optimal_on_time(plant, reference, period=0.01, actuator=Actuator.CLUTCH, grid=24)
+
+    def scalar(u: float) -> float:
+        return plant.predict_period(PwmCommand(Actuator.CLUTCH, min(max(u, 0.0), 0.01), 0.01, reference)).tracking_error
+
+    brent_on, brent_cost = minimize_on_grid(scalar, 0.0, 0.01, 24)
+    assert 0.0 < brent_on < 0.01 / 24, "the minimum lies inside the first cell"
+    assert on == pytest.approx(brent_on, abs=2e-9)
+    assert cost <= brent_cost * (1.0 + 1e-9)
+
+
 @pytest.mark.parametrize("machine", MACHINES)
 def test_a_pulse_that_drains_the_flywheel_to_rest_is_predicted(machine: str) -> None:
     # A long pulse from rest winds the spring until the flywheel stops against the ratchet
@@ -142,6 +160,10 @@ def test_a_pulse_that_drains_the_flywheel_to_rest_is_predicted(machine: str) -> 
     ("kink", lambda x: np.abs(x - 0.2718) + 0.1 * (x - 0.2718) ** 2, 0.2718),
     # steep on one side of the minimum, flat on the other (an event's onset)
     ("onset", lambda x: np.where(x < 0.6, (0.6 - x) * 5.0, 0.0) + (x - 0.6) ** 2, 0.6),
+    # rising out of an end of the interval, with a dip inside the first cell that no grid point
+    # sees (the hold's cost: a pulse too short to wind the spring, then one that holds it)
+    ("dip beside an end", lambda x: 1.0 + 1e-3 * x - 0.9 * np.exp(-((x - 0.02) / 0.005) ** 2)
+     + 5.0 * np.sqrt(np.maximum(x - 0.03, 0.0)), 0.02 - 1e-3 * 0.005 ** 2 / 1.8),  # (the slope moves it)
 ])
 def test_grid_search_finds_the_minimum_to_its_tolerance(name: str, f: Any, x_min: float) -> None:
     calls = []

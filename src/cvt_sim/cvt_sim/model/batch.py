@@ -110,6 +110,9 @@ def _event_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, 
     HELD or RELEASED -> FREE (the spring unwound to zero: the ratchet, or the over-running clutch,
     lets go), ENGAGED -> STALLED (the flywheel drained to rest in the pulse)."""
     t = tables[mode]
+    if mode is Mode.FREE:
+        error_sq, z1, bad = _coast(t, z0, tau, reference)
+        return error_sq, z1, bad == _CLEAN
     error_sq, z1, bad, piece = _piece(t, z0, tau, reference)
     crossing = np.flatnonzero(bad == _CROSSED)
     ok = bad == _CLEAN
@@ -123,13 +126,34 @@ def _event_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, 
     e1, z_e, bad1, _ = _piece(t, z0[crossing], te, reference, check_end=False)
     (target,) = {ev.target for ev in t.events}
     _snap(target, z_e)  # as the plant's event handling makes it
-    e2, z2, bad2, _ = _piece(tables[target], z_e, tau[crossing] - te, reference)
+    if target is Mode.FREE:
+        e2, z2, bad2 = _coast(tables[target], z_e, tau[crossing] - te, reference)
+    else:
+        e2, z2, bad2, _ = _piece(tables[target], z_e, tau[crossing] - te, reference)
     if target is Mode.STALLED:
         _snap(target, z2)  # the plant holds the flywheel at rest exactly through the piece
     error_sq[crossing] = e1 + e2
     z1[crossing] = z2
     ok[crossing] = (bad1 == _CLEAN) & (bad2 == _CLEAN)
     return error_sq, z1, ok
+
+
+def _coast(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float) -> tuple[FloatArray, FloatArray, IntArray]:
+    """FREE for tau [s] from states z0 with delta = 0: ∫(y - r)², end states, status (as :func:`_piece`).
+
+    FREE holds delta at 0, so y = k delta = 0 and no spring torque acts: both
+    speeds change at a constant rate, and so do both event functions (omega3,
+    omega1 - omega3). The integral is r² tau, and an event function positive at
+    both ends stays positive between them: only the end needs evaluating.
+    """
+    m = z0.shape[0]
+    nb = t.prop.n_basis
+    fn = t.prop.basis_rows(tau)  # (nb, m)
+    z1 = z0 + np.einsum("mkb,bm->mk", (z0 @ t.state_op.T).reshape(m, N_AUG, nb), fn)
+    g_rows = t.watch_full[:, 1::2]
+    clean = np.all(z0 @ g_rows > 0.0, axis=1) & np.all(z1 @ g_rows > 0.0, axis=1)
+    status = np.where(clean | (tau <= 0.0), _CLEAN, _UNSURE).astype(np.intp)
+    return reference * reference * tau, z1, status
 
 
 def _newton(prop: ModePropagator, v0: FloatArray, hv: FloatArray, d0: FloatArray, hd: FloatArray, a: FloatArray,

@@ -109,9 +109,10 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
     through that cell's ends (values and slopes) places the next grid on its
     lowest point, spanning only that estimate's uncertainty (:func:`_in_cell`).
     A minimum at an end of [lo, hi] whose slope points out of it ends the search
-    there. A grid so placed whose best point is an edge is followed by a grid of
-    the rest of the cell beyond that edge; where the slopes do not tell, the
-    cells around the best point are next.
+    there, once a grid on the cell beside it has shown the same. A grid so
+    placed whose best point is an edge is followed by a grid of the rest of the
+    cell beyond that edge; where the slopes do not tell, the cells around the
+    best point are next.
     """
     xs = np.linspace(lo, hi, n + 1)
     slopes: FloatArray | None
@@ -120,6 +121,7 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
     best_x, best_v = float(xs[i]), float(vals[i])
     cell = (hi - lo) / n if n else 0.0
     bracket: tuple[float, float] | None = None
+    corner_seen = False
     for _ in range(rounds):
         on_edge = i in (0, xs.size - 1) and float(xs[i]) == best_x and best_x not in (lo, hi)
         if on_edge and bracket is not None and bracket[0] < best_x < bracket[1]:
@@ -133,8 +135,13 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
             a, b = best_x - 16.0 * cell, best_x + 16.0 * cell
         else:
             span = _in_cell(xs, vals, slopes, i, best_x, lo, hi, refine, xatol)
-            if span is None:
-                break  # a minimum at an end of [lo, hi]
+            if span is None:  # a minimum at an end of [lo, hi] ...
+                if corner_seen:
+                    break
+                # ... by the cubic: a dip inside the cell beside it would not show. Once, a grid
+                # on that cell.
+                corner_seen = True
+                span = (best_x - cell, best_x + cell, None)
             a, b, bracket = span if span[2] is not None else (best_x - cell, best_x + cell, None)
         a, b = max(a, lo), min(b, hi)
         if b <= a:
