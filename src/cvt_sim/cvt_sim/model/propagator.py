@@ -154,9 +154,11 @@ class ModePropagator:
         if osc.n == 2:
             st, wt = osc.s * t, self._w * t
             if osc.d < 0.0:
-                half = math.sin(0.5 * wt)
-                c = math.expm1(st) * math.cos(wt) - 2.0 * half * half
-                sg = math.exp(st) * math.sin(wt) / self._w
+                # e^{st} cos(wt) - 1 and e^{st} sin(wt) from the half angle: three
+                # transcendentals, not five, and no cancellation for small t.
+                hs, hc, em = math.sin(0.5 * wt), math.cos(0.5 * wt), math.expm1(st)
+                c = em - 2.0 * hs * hs * (em + 1.0)
+                sg = 2.0 * (em + 1.0) * hs * hc / self._w
             elif osc.d > 0.0:
                 # Real eigenvalues s +- r of one sign: no cancellation in either term.
                 c = 0.5 * (math.expm1(st + wt) + math.expm1(st - wt))
@@ -186,11 +188,17 @@ class ModePropagator:
         if osc.n == 2:
             st = t * osc.s
             wt = t * self._w
-            if osc.d < 0.0:
-                half = np.sin(0.5 * wt)
-                np.multiply(np.expm1(st), np.cos(wt), out=f[k])
-                f[k] -= 2.0 * half * half
-                np.multiply(np.exp(st), np.sin(wt), out=f[k + 1])
+            if osc.d < 0.0:  # as in basis(): from the half angle
+                wt *= 0.5
+                hs, hc = np.sin(wt), np.cos(wt)
+                em = np.expm1(st)
+                e = em + 1.0
+                np.multiply(hs, e, out=f[k + 1])  # e^{st} sin(wt/2)
+                np.multiply(f[k + 1], hs, out=f[k])
+                f[k] *= -2.0
+                f[k] += em
+                f[k + 1] *= hc
+                f[k + 1] *= 2.0
             elif osc.d > 0.0:
                 np.add(np.expm1(st + wt), np.expm1(st - wt), out=f[k])
                 f[k] *= 0.5
