@@ -201,6 +201,10 @@ def _in_cell(xs: FloatArray, vals: FloatArray, slopes: FloatArray, i: int, best_
     if s in (0.0, 1.0):
         end = x0 if s == 0.0 else x1
         return None if end == best_x and end in (lo, hi) else usual
+    if best_x == x1 == hi and abs(d1) * (x1 - x0) < 0.01 * abs(f1 - f0) and x1 - x < 0.1 * (x1 - x0):
+        # Flat at hi, the best point (one period's cost is stationary at the period's end): a
+        # cubic cannot place a minimum beside such an end. The whole cell.
+        return x0, x1, (x0, x1)
     # The spread of lower-order estimates bounds the cubic's error where the cost is smooth,
     # and widens the grid where it is not (a kink, an event's onset in the cell).
     others = _lower_order_minima(x0, x1, f0, f1, d0, d1)
