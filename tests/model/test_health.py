@@ -30,6 +30,8 @@ def test_deltas_count_growth_since_the_last_report() -> None:
     assert d.new("x", 8) == 0
     started = Deltas(x=2)
     assert started.new("x", 5) == 3  # from the start given
+    zeroed = Deltas(default=0.0, x=2)
+    assert zeroed.new("y", 4) == 4 and zeroed.new("x", 5) == 3  # every other name from the default
 
 
 def test_the_reliability_page_lists_every_threshold() -> None:

@@ -95,15 +95,17 @@ def _text(v: object) -> str:
 class Deltas:
     """Counts since the last report: ``new(name, total)`` is the growth of ``total`` since then.
 
-    ``start`` gives the totals at the start, by name: the first report then counts from
-    there (a count without one has nothing to compare with on the first report: 0).
+    ``start`` gives the totals at the start, by name, and ``default`` the start of
+    every other name: the first report then counts from there. Without either, a
+    count has nothing to compare with on its first report (0).
     """
 
-    def __init__(self, **start: float) -> None:
+    def __init__(self, *, default: float | None = None, **start: float) -> None:
         self._last: dict[str, float] = dict(start)
+        self._default = default
 
     def new(self, name: str, total: float) -> float:
-        before = self._last.get(name, total)
+        before = self._last.get(name, total if self._default is None else self._default)
         self._last[name] = total
         return total - before
 

@@ -37,6 +37,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
+from collections.abc import Collection
 from typing import Any
 
 import numpy as np
@@ -80,7 +82,7 @@ GUARD_FACTOR = 1.25
 SETTINGS = (*CONTROLLER_FIELDS, *LIMIT_FIELDS, *PERIOD_FIELDS, *PREDICTIVE_FIELDS)
 
 
-def solve_guard(recent: list[float]) -> float:
+def solve_guard(recent: Collection[float]) -> float:
     """The shortest period [s] a real-time controller whose recent answers took these times [s]
     (from the answered sample's instant to the command) may choose.
 
@@ -111,7 +113,8 @@ class ControllerNode(CvtNode):
         self.preview_waits = 0
         self.preview_stalled = False  # a wait timed out: none again until a preview arrives
         self.solves = 0
-        self.recent_answers: list[float] = []  # real time: the last answers, sample instant to command [s]
+        # Real time: the last answers, sample instant to command [s].
+        self.recent_answers: deque[float] = deque(maxlen=GUARD_WINDOW)
         self.solve_shares: list[float] = []  # each solve's time per period it decided [-], the last SHARES_KEPT
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.previewed = 0  # solves that had a preview covering their horizon
@@ -376,7 +379,6 @@ class ControllerNode(CvtNode):
             # plant on another host whose clock runs ahead).
             since = (self.get_clock().now().nanoseconds - msg.stamp_ns) / 1e9
             self.recent_answers.append(max(self.ctrl.last_solve_time, since))
-            del self.recent_answers[:-GUARD_WINDOW]
             self.ctrl.period_floor = solve_guard(self.recent_answers)
         if not self.sim_time and self.ctrl.last_solve_time > 0.5 * left:
             self.log.warn("slow_solve", f"{s.strategy.value}: a solve took {self.ctrl.last_solve_time * 1e3:.1f} ms of "

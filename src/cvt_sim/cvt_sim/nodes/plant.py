@@ -311,8 +311,7 @@ class PlantNode(CvtNode, LifecycleNode):
         self.clock: LockstepClock | RealtimeClock = LockstepClock(self) if self.lockstep else RealtimeClock(self)
         self.clock_started = False
         # The first report counts from the start (a report of 0 samples in its first second was wrong).
-        self.deltas = Deltas(samples=0, cpu=time.process_time(), overruns=0, refused=0, foreign=0, dropped=0,
-                             late=0)
+        self.deltas = Deltas(default=0.0, cpu=time.process_time())
         self.diagnostics = DiagnosticsPublisher(self, self.health)
         self.configured = True
         self.get_logger().info(

@@ -146,7 +146,7 @@ class RecorderNode(CvtNode):
         self.create_timer(s["discovery_interval_s"], self.discover)
         self.taker = threading.Thread(target=self._take_loop, name="recorder-take", daemon=True)
         self.taker.start()
-        self.deltas = Deltas(written=0, lost=0)  # the first report counts from the start
+        self.deltas = Deltas(default=0.0)  # the first report counts from the start
         self.diagnostics = DiagnosticsPublisher(self, self.health)
 
     def health(self) -> Status:
