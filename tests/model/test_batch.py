@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 
 from cvt_sim.model import Parameters, Plant, PwmCommand
 from cvt_sim.model.batch import predict_periods
-from cvt_sim.model.control import minimize_on_grid, minimize_on_grids, optimal_on_time
+from cvt_sim.model.control import batch_squares, minimize_on_grid, minimize_on_grids, optimal_on_time
 from cvt_sim.model.modes import N_STATE, Actuator
 
 MACHINES = {"paper": {}, "light damper": {"damping_rate": 0.9162}}
@@ -116,6 +117,37 @@ def test_optimal_on_time_finds_the_sequential_searchs_minimum(machine: str) -> N
             assert cost <= old_cost * (1.0 + 1e-12)  # and no worse than Brent on the same grid
 
 
+def test_a_guess_near_the_minimum_saves_batches_and_a_wrong_one_costs_none() -> None:
+    def f(x: np.ndarray) -> np.ndarray:  # smooth, minimum at 0.3141; lower than at 0.8 (a local one)
+        return np.asarray((x - 0.3141) ** 2 * (1.0 + 2.0 * x) * (x - 0.8) ** 2 + 1e-3 * (x - 0.3141) ** 2)
+
+    def search(guesses: list[tuple[float, float]]) -> tuple[float, int]:
+        calls = []
+
+        def cost(xs: np.ndarray) -> np.ndarray:
+            calls.append(xs.size)
+            return f(xs)
+
+        x, v = minimize_on_grids(cost, 0.0, 1.0, 24, xatol=1e-9, refine=16, guesses=guesses)
+        assert v == pytest.approx(float(f(np.array([x]))[0]), rel=1e-15, abs=0)
+        return x, len(calls)
+
+    plain, plain_calls = search([])
+    near, near_calls = search([(0.3141 + 2e-7, 1e-6)])
+    assert abs(near - 0.3141) <= 2e-9 and abs(plain - 0.3141) <= 2e-9
+    assert near_calls == 2 < plain_calls, (near_calls, plain_calls)
+    wrong, wrong_calls = search([(0.8, 1e-6), (0.05, 1e-3)])  # a local minimum, and nothing
+    assert abs(wrong - 0.3141) <= 2e-9 and wrong_calls == plain_calls
+
+    def falling(xs: np.ndarray) -> np.ndarray:
+        return np.asarray(1.0 - xs + 0.1 * xs ** 2)
+
+    calls = []
+    x, _ = minimize_on_grids(lambda xs: (calls.append(xs.size), falling(xs))[1], 0.0, 1.0, 24, xatol=1e-9,
+                             guesses=[(1.0, 0.0)])
+    assert x == 1.0 and len(calls) == 1  # the end cell is the guess's grid: a corner checked at once
+
+
 @pytest.mark.parametrize("reference", [100.0, 300.0])
 def test_optimal_on_time_from_an_unwound_spring_finds_the_pulse_that_winds_it(reference: float) -> None:
     # The demo's hold: the car rolls on an unwound spring. Pulses too short to hold the spring
@@ -177,3 +209,34 @@ def test_grid_search_finds_the_minimum_to_its_tolerance(name: str, f: Any, x_min
     assert v == pytest.approx(float(f(np.array([x]))[0]), rel=1e-15, abs=0)
     if name == "smooth":  # the slopes' cubic skips rounds a grid alone needs (six)
         assert len(calls) <= 4, calls
+
+
+def test_the_controllers_guesses_leave_every_optimal_decision_where_a_fresh_search_puts_it() -> None:
+    # The controller hands each optimal search its recent answers as guesses; across a launch and
+    # regenerative braking every decision is as good as a search without guesses makes, and the
+    # same one to its 1 ns tolerance wherever the cost is not flat there (the first braking
+    # periods: a brake on a spring wound forward does nothing, however long).
+    from cvt_sim.model.engine import run_period
+    from cvt_sim.model.strategy import ControllerSettings, PeriodMode, PwmController, Strategy
+
+    params = Parameters().replace(load_torque=100.0, damping_rate=0.9162)
+    ctrl = PwmController(ControllerSettings(strategy=Strategy.OPTIMAL, period_mode=PeriodMode.FIXED))
+    plant = Plant(params, PwmCommand(period=0.01))
+    guided = sharp = 0
+    for k in range(160):
+        ref = 600.0 if k < 100 else -400.0
+        model = plant.clone()
+        model.advance_to(model.period_end)
+        cmd = ctrl.decide(model, lambda tau, v=ref: v, 0.01)
+        actuator = Actuator.CLUTCH if ref > 0 else Actuator.BRAKE
+        fresh, norm = optimal_on_time(model, ref, period=0.01, actuator=actuator, grid=24)
+        squares = batch_squares(model, actuator, 0.01, ref)(np.array([cmd.on_time, fresh - 1e-6, fresh + 1e-6]))
+        if min(squares[1:]) > squares[0] * (1.0 + 1e-9):  # not flat around the minimum
+            assert cmd.on_time == pytest.approx(fresh, abs=2e-9), k
+            sharp += 1
+        else:
+            assert math.sqrt(squares[0]) == pytest.approx(norm, rel=1e-9), k
+        guided += len(ctrl.recent_on[1]) > 1
+        run_period(plant, 1_000_000)
+        plant.apply_at_boundary(cmd)
+    assert guided >= 150 and sharp >= 100, (guided, sharp)

@@ -10,7 +10,7 @@ leave it untouched.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
@@ -56,20 +56,23 @@ def threshold_on_time(model: Plant, reference: float, *, margin: float = 0.01,
 
 def optimal_on_time(model: Plant, reference: float, *, period: float | None = None,
                     actuator: Actuator = Actuator.CLUTCH, grid: int = 48,
-                    max_on_time: float | None = None, xatol: float = 1e-9) -> tuple[float, float]:
+                    max_on_time: float | None = None, xatol: float = 1e-9,
+                    guesses: Sequence[tuple[float, float]] = ()) -> tuple[float, float]:
     """The paper's Optimization I from the model's state.
 
     The on-time in [0, max_on_time] minimising the predicted
     ||y - T||_L2 over one period. Returns (on_time [s], predicted norm
     [N*m*s^0.5]). Candidates are predicted in batches (:mod:`.batch`): the
     grid, then finer grids around its best point down to ``xatol`` [s] (1 ns
-    of on-time winds the spring by ~0.002 N*m at the paper's speeds).
+    of on-time winds the spring by ~0.002 N*m at the paper's speeds). Each of
+    ``guesses`` (on-time, half-width) [s], such as recent periods' answers, adds a
+    grid around it to the first batch (:func:`minimize_on_grids`).
     """
     period = model.command.period if period is None else period
     hi = period if max_on_time is None else min(max_on_time, period)
     # The square is searched: a smooth function of the on-time, where its root has a cusp at a zero.
     squares = batch_squares(model, actuator, period, reference)
-    on, square = minimize_on_grids(squares, 0.0, hi, grid, xatol=xatol, refine=16)
+    on, square = minimize_on_grids(squares, 0.0, hi, grid, xatol=xatol, refine=16, guesses=guesses)
     return on, math.sqrt(max(square, 0.0))
 
 
@@ -98,7 +101,8 @@ def batch_squares(model: Plant, actuator: Actuator, period: float, reference: fl
 
 
 def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: float = 1e-12,
-                      refine: int = 16, rounds: int = 100) -> tuple[float, float]:
+                      refine: int = 16, rounds: int = 100,
+                      guesses: Sequence[tuple[float, float]] = ()) -> tuple[float, float]:
     """Global-then-local minimum of a scalar cost on [lo, hi], every step one batch.
 
     A grid of n + 1 points, then grids of ``refine`` + 1 points inside the cell
@@ -113,15 +117,40 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
     placed whose best point is an edge is followed by a grid of the rest of the
     cell beyond that edge; where the slopes do not tell, the cells around the
     best point are next.
+
+    Each of ``guesses`` (centre, half-width) [as x] adds a grid of ``refine`` + 1
+    points on that span to the first batch, or on the end cell of [lo, hi] where
+    the centre is an end. Where one holds the lowest point, inside it or at an
+    end of [lo, hi], the search goes on from there: a minimum that moved little
+    since a recent search costs two batches (one at an end). The first grid is
+    searched all the same.
     """
     xs = np.linspace(lo, hi, n + 1)
+    cell = coarse = (hi - lo) / n if n else 0.0
+    nears = [g for g in (_near_grid(c, h, lo, hi, cell, refine) for c, h in guesses) if g is not None] if n else []
     slopes: FloatArray | None
-    vals, slopes = _sloped(cost, xs, lo, hi)
+    vals, slopes = _sloped(cost, [xs, *nears], lo, hi)
+    corner_seen = False
+    lowest, start = float(np.min(vals[:n + 1])), n + 1
+    chosen: tuple[FloatArray, int] | None = None
+    for near in nears:
+        k = int(np.argmin(vals[start:start + near.size]))
+        inside = 0 < k < refine or (k == 0 and near[0] == lo) or (k == refine and near[-1] == hi)
+        if inside and vals[start + k] <= lowest:  # (a tie: the same end, on the finer grid)
+            lowest, chosen = float(vals[start + k]), (near, start)
+        start += near.size
+    if chosen is not None:
+        # A guess's grid holds the lowest point, inside it or at an end of [lo, hi]: on from
+        # there. Where it spans that end's whole cell, a corner there is checked.
+        near, start = chosen
+        corner_seen = float(near[-1] - near[0]) >= cell * (1.0 - 1e-9)
+        xs, vals, slopes = near, vals[start:start + near.size], slopes[start:start + near.size]
+        cell = float(near[1] - near[0])
+    else:
+        vals, slopes = vals[:n + 1], slopes[:n + 1]
     i = int(np.argmin(vals))
     best_x, best_v = float(xs[i]), float(vals[i])
-    cell = (hi - lo) / n if n else 0.0
     bracket: tuple[float, float] | None = None
-    corner_seen = False
     for _ in range(rounds):
         on_edge = i in (0, xs.size - 1) and float(xs[i]) == best_x and best_x not in (lo, hi)
         if on_edge and bracket is not None and bracket[0] < best_x < bracket[1]:
@@ -141,7 +170,7 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
                 # ... by the cubic: a dip inside the cell beside it would not show. Once, a grid
                 # on that cell.
                 corner_seen = True
-                span = (best_x - cell, best_x + cell, None)
+                span = (best_x - coarse, best_x + coarse, None)
             a, b, bracket = span if span[2] is not None else (best_x - cell, best_x + cell, None)
         a, b = max(a, lo), min(b, hi)
         if b <= a:
@@ -151,28 +180,45 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
         if cell <= xatol * (1.0 + 1e-9):  # the last grid needs no slopes
             vals, slopes = cost(xs), None
         else:
-            vals, slopes = _sloped(cost, xs, lo, hi)
+            vals, slopes = _sloped(cost, [xs], lo, hi)
         i = int(np.argmin(vals))
         if vals[i] < best_v:
             best_x, best_v = float(xs[i]), float(vals[i])
     return best_x, best_v
 
 
-def _sloped(cost: BatchCost, xs: FloatArray, lo: float, hi: float) -> tuple[FloatArray, FloatArray]:
-    """The cost at xs and its slope there, from one batch with a partner point per x.
+def _sloped(cost: BatchCost, grids: Sequence[FloatArray], lo: float, hi: float) -> tuple[FloatArray, FloatArray]:
+    """The cost at the points of ``grids`` (one after the other) and its slope there, from one
+    batch with a partner point per point.
 
-    The partner lies 1e-3 of the spacing away (inward at hi): far enough that the
-    cost's rounding (an event located to 1e-13 s) stays small in the difference,
-    near enough that the slope half a step over moves an estimate by 5e-4 of the
-    spacing.
+    The partner lies 1e-3 of its grid's spacing away (inward at hi): far enough
+    that the cost's rounding (an event located to 1e-13 s) stays small in the
+    difference, near enough that the slope half a step over moves an estimate by
+    5e-4 of the spacing.
     """
-    m = xs.size
-    h = float(xs[1] - xs[0]) if m > 1 else hi - lo
-    step = max(1e-3 * h, 1e-12 * max(abs(lo), abs(hi), hi - lo))
-    partner = np.where(xs + step <= hi, xs + step, xs - step)
-    both = cost(np.concatenate([xs, partner]))
+    floor = 1e-12 * max(abs(lo), abs(hi), hi - lo)
+    steps = [np.full(g.size, max(1e-3 * float(g[1] - g[0]) if g.size > 1 else hi - lo, floor)) for g in grids]
+    pts = np.concatenate(grids)
+    step = np.concatenate(steps)
+    partner = np.where(pts + step <= hi, pts + step, pts - step)
+    m = pts.size
+    both = cost(np.concatenate([pts, partner]))
     vals = both[:m]
-    return vals, (both[m:] - vals) / (partner - xs)
+    return vals, (both[m:] - vals) / (partner - pts)
+
+
+def _near_grid(centre: float, half: float, lo: float, hi: float, cell: float, refine: int) -> FloatArray | None:
+    """The grid for a guess: the end cell where the centre is an end of [lo, hi], else the span
+    centre +- half within [lo, hi] (None where that is empty)."""
+    if not hi > lo:
+        return None
+    if centre >= hi:
+        a, b = hi - cell, hi
+    elif centre <= lo:
+        a, b = lo, lo + cell
+    else:
+        a, b = max(centre - half, lo), min(centre + half, hi)
+    return np.linspace(a, b, refine + 1) if b > a else None
 
 
 def _in_cell(xs: FloatArray, vals: FloatArray, slopes: FloatArray, i: int, best_x: float, lo: float,

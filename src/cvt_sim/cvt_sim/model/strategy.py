@@ -118,6 +118,8 @@ class PwmController:
     def __init__(self, settings: ControllerSettings | None = None) -> None:
         self.settings = settings or ControllerSettings()
         self.plan: Plan | None = None
+        # optimal: the last answers [s], newest first, and their actuator
+        self.recent_on: tuple[Actuator, list[float]] = (Actuator.NONE, [])
         self.worst_solve_time = 0.0
         self.last_solve_time = 0.0
         # The shortest adaptive period allowed [s], on top of min_pwm_period. A real-time
@@ -126,6 +128,7 @@ class PwmController:
 
     def reset(self) -> None:
         self.plan = None
+        self.recent_on = (Actuator.NONE, [])
 
     def warm_up(self, model: Plant) -> None:
         """Decide once for a drive and a brake from a copy of ``model``, then forget it: the first
@@ -169,10 +172,26 @@ def _threshold(ctrl: PwmController, model: Plant, reference: Reference, period: 
                        lambda m, ref, p, a: threshold_on_time(m, ref, margin=margin, period=p, actuator=a))
 
 
+# optimal: a guess's grid spans four times how far that answer moved from the one two periods
+# before it (a pulse that alternates between two lengths repeats every other period), and at
+# least this [s]: 16 times the 1 ns the search resolves.
+GUESS_SPAN = 2.5e-7
+
+
 def _optimal(ctrl: PwmController, model: Plant, reference: Reference, period: float) -> PwmCommand:
     top = ctrl.settings.limits.highest(period)
-    return _one_period(ctrl, model, reference, period, lambda m, ref, p, a: optimal_on_time(
-        m, ref, period=p, actuator=a, grid=24, max_on_time=top)[0])
+
+    def rule(m: Plant, ref: float, p: float, a: Actuator) -> float:
+        act, recent = ctrl.recent_on
+        if act is not a:
+            recent = []
+        guesses = [(recent[j], max(4.0 * abs(recent[j] - recent[j + 2]) if j + 2 < len(recent) else 0.0,
+                                   GUESS_SPAN)) for j in range(min(2, len(recent)))]
+        on = optimal_on_time(m, ref, period=p, actuator=a, grid=24, max_on_time=top, guesses=guesses)[0]
+        ctrl.recent_on = (a, [on, *recent[:3]])
+        return on
+
+    return _one_period(ctrl, model, reference, period, rule)
 
 
 def _predictive(ctrl: PwmController, model: Plant, reference: Reference, period: float) -> PwmCommand:
