@@ -53,6 +53,7 @@ PREDICTIVE_FIELDS: tuple[FieldSpec, ...] = (
               kind=int, default=20, read_only=True),
 )
 GRID = 24  # cells of an on-time search's first grid
+GUESS_CELLS = 64  # half-width of the grid around the plan's on-time, in xatol (it moves little per period)
 
 
 @dataclass(frozen=True)
@@ -203,11 +204,13 @@ class _HorizonSearch:
             total[i] = self.run(start, j, [float(first[i]), *rest])[0]
         return total
 
-    def interior(self, j: int, start: Plant, rest: list[float]) -> list[tuple[float, float]]:
+    def interior(self, j: int, start: Plant, rest: list[float],
+                 guess: float | None = None) -> list[tuple[float, float]]:
         """(cost, u) of the best pulse in [min_dwell, highest] for period j.
 
         A grid over the interval (its ends included), then finer grids around the best
-        point down to ``xatol``, each one batch of predictions.
+        point down to ``xatol``, each one batch of predictions; ``guess`` (the plan's
+        present u) adds a grid around it to the first (:func:`.control.minimize_on_grids`).
         """
         limits, settings, period = self.limits, self.settings, self.period
         lo, hi = max(limits.min_dwell, 0.0), self.highest(start, j)
@@ -219,7 +222,9 @@ class _HorizonSearch:
 
         if hi - lo <= settings.xatol:
             return [(float(cost(np.array([hi]))[0]), hi)]
-        x, v = minimize_on_grids(cost, lo, hi, GRID, xatol=settings.xatol, rounds=settings.max_evaluations)
+        guesses = [] if guess is None or guess <= 0.0 else [(guess, GUESS_CELLS * settings.xatol)]
+        x, v = minimize_on_grids(cost, lo, hi, GRID, xatol=settings.xatol, rounds=settings.max_evaluations,
+                                 guesses=guesses)
         return [(v, limits.project(x, period))]
 
     def descend(self, plan: list[float], first: int) -> tuple[float, list[float]]:
@@ -237,7 +242,7 @@ class _HorizonSearch:
                 start = starts[j - first]
                 head = run(starts[0], first, plan[first:j])[0] if j > first else 0.0
                 rest = plan[j + 1:]
-                cands = [(run(start, j, [0.0, *rest])[0], 0.0), *self.interior(j, start, rest)]
+                cands = [(run(start, j, [0.0, *rest])[0], 0.0), *self.interior(j, start, rest, plan[j])]
                 c, u = min(cands)
                 if head + c < best:
                     plan[j], best = u, head + c
@@ -275,7 +280,7 @@ class _HorizonSearch:
         if self.acts[0] is Actuator.NONE:
             branches.append(self.descend(plan, 0))
         else:
-            pulses = self.interior(0, self.model, plan[1:])
+            pulses = self.interior(0, self.model, plan[1:], plan[0])
             for u0 in [0.0] + ([min(pulses)[1]] if pulses else []):
                 trial = [u0, *plan[1:]]
                 if self.n > 1:
