@@ -231,7 +231,7 @@ def node_commands(args: argparse.Namespace, bag: Path, readers: int) -> dict[str
                   "-p", "lockstep_min_clock_subscribers:=2"],
         # Adaptive periods: at speed the spring unwinds k*omega3 per second between pulses.
         "controller": [*node_command("controller"), "--ros-args", *model, "-p", f"strategy:={args.strategy}",
-                       "-p", f"period_mode:={args.period_mode}", *sim],
+                       "-p", f"period_mode:={args.period_mode}", "-p", "wait_for_setpoint:=true", *sim],
         "setpoint": [*node_command("setpoint"), "--ros-args", "-p", "profile:=steps",
                      "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}", "-p", "value:=600.0",
                      *sim],

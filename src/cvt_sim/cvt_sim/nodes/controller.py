@@ -53,7 +53,7 @@ from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
 from ..health import Status, judge
 from ..model import Plant, PwmCommand
-from ..model.params import FIELDS
+from ..model.params import FIELDS, FieldSpec
 from ..model.predictive import PREDICTIVE_FIELDS
 from ..model.preview import Preview
 from ..model.strategy import CONTROLLER_FIELDS, ControllerSettings, PwmController, Reference, Strategy
@@ -80,6 +80,12 @@ GUARD_FACTOR = 1.25
 
 # Every setting of the controller, each row with its range (the model's come on top).
 SETTINGS = (*CONTROLLER_FIELDS, *LIMIT_FIELDS, *PERIOD_FIELDS, *PREDICTIVE_FIELDS)
+# The node's own.
+NODE_FIELDS: tuple[FieldSpec, ...] = (
+    FieldSpec("wait_for_setpoint", "", "hold the plant's clock until the setpoint subscription has matched a "
+              "publisher: for a launch that starts a setpoint node, whose first values are otherwise lost while "
+              "discovery runs", kind=bool, default=False, read_only=True),
+)
 
 
 def solve_guard(recent: Collection[float]) -> float:
@@ -104,6 +110,7 @@ class ControllerNode(CvtNode):
         self.params = self.declare_model()
         # A bad value stops the node naming the field and its range.
         self.ctrl = PwmController(ControllerSettings.from_parameters(self.declare_settings(SETTINGS)))
+        own = self.declare_settings(NODE_FIELDS)
         self.model = Plant(self.params)
         self.ctrl.warm_up(self.model)
         self.preview: Preview | None = None  # merged: the newest and up to PREVIEW_KEEP before it
@@ -139,10 +146,14 @@ class ControllerNode(CvtNode):
         # than everything else the controller does (in lockstep, twenty thousand a second).
         self.wire = Wire()
         self.state_sub = self.create_subscription(PlantState, "/cvt/state", self.on_state_data, control, raw=True)
-        self.ready = ReadyMarker(self, lambda: [self.state_sub])  # the plant waits for it before its first sample
-        self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
+        setpoint_sub = self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
         self.create_subscription(TorquePreview, "/cvt/torque_preview", self.on_preview,
                                  LATEST_QOS if self.sim_time else REALTIME_CONTROL_QOS)
+        # The plant waits for these before its first sample: the state, and with wait_for_setpoint
+        # the setpoint (in real time the plant does not wait for an answer, and a setpoint published
+        # before this side matched its writer is lost: the run would start without one).
+        matched = [self.state_sub, setpoint_sub] if own["wait_for_setpoint"] else [self.state_sub]
+        self.ready = ReadyMarker(self, lambda: matched)
         if self.sim_time:
             # Wall time: simulated time stands still while the plant waits for us.
             self.create_timer(0.05, self.check_wait, clock=Clock(clock_type=ClockType.STEADY_TIME))
