@@ -82,9 +82,9 @@ GUARD_FACTOR = 1.25
 SETTINGS = (*CONTROLLER_FIELDS, *LIMIT_FIELDS, *PERIOD_FIELDS, *PREDICTIVE_FIELDS)
 # The node's own.
 NODE_FIELDS: tuple[FieldSpec, ...] = (
-    FieldSpec("wait_for_setpoint", "", "hold the plant's clock until the setpoint subscription has matched a "
-              "publisher: for a launch that starts a setpoint node, whose first values are otherwise lost while "
-              "discovery runs", kind=bool, default=False, read_only=True),
+    FieldSpec("wait_for_setpoint", "", "real time: hold the plant's clock until a setpoint has arrived, for a "
+              "launch that starts a setpoint node (lockstep waits for the first reference anyway)", kind=bool,
+              default=False, read_only=True),
 )
 
 
@@ -149,11 +149,15 @@ class ControllerNode(CvtNode):
         setpoint_sub = self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
         self.create_subscription(TorquePreview, "/cvt/torque_preview", self.on_preview,
                                  LATEST_QOS if self.sim_time else REALTIME_CONTROL_QOS)
-        # The plant waits for these before its first sample: the state, and with wait_for_setpoint
-        # the setpoint (in real time the plant does not wait for an answer, and a setpoint published
-        # before this side matched its writer is lost: the run would start without one).
-        matched = [self.state_sub, setpoint_sub] if own["wait_for_setpoint"] else [self.state_sub]
-        self.ready = ReadyMarker(self, lambda: matched)
+        # The plant waits for this before its first sample: the state reader matched, and with
+        # wait_for_setpoint in real time a setpoint in hand. The real-time plant does not wait for
+        # answers, and a setpoint published before both sides of its link had matched is lost: on
+        # a loaded machine the run started without one for up to a second (the setpoint node
+        # repeats its profile's first value until the plant starts).
+        if own["wait_for_setpoint"] and not self.sim_time:
+            self.ready = ReadyMarker(self, lambda: [self.state_sub, setpoint_sub], lambda: self.setpoint_received)
+        else:
+            self.ready = ReadyMarker(self, lambda: [self.state_sub])
         if self.sim_time:
             # Wall time: simulated time stands still while the plant waits for us.
             self.create_timer(0.05, self.check_wait, clock=Clock(clock_type=ClockType.STEADY_TIME))

@@ -34,18 +34,21 @@ _MARKER_QOS = QoSProfile(depth=1)
 
 
 class ReadyMarker:
-    """Announce ``node`` as a reader; mark it ready once ``subscriptions()`` have all matched a publisher."""
+    """Announce ``node`` as a reader; mark it ready once ``subscriptions()`` have all matched a publisher
+    (and ``also()`` holds, where given)."""
 
-    def __init__(self, node: Node, subscriptions: Callable[[], Sequence[Any]]) -> None:
+    def __init__(self, node: Node, subscriptions: Callable[[], Sequence[Any]],
+                 also: Callable[[], bool] | None = None) -> None:
         self._node = node
         self._subscriptions = subscriptions
+        self._also = also
         self.ready = False
         node.create_subscription(Empty, READERS_TOPIC, lambda m: None, _MARKER_QOS)
         self._timer = node.create_timer(0.02, self._check, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _check(self) -> None:
         subs = self._subscriptions()
-        if subs and all(s.get_publisher_count() > 0 for s in subs):
+        if subs and all(s.get_publisher_count() > 0 for s in subs) and (self._also is None or self._also()):
             self._node.create_subscription(Empty, READY_TOPIC, lambda m: None, _MARKER_QOS)
             self._node.destroy_timer(self._timer)
             self.ready = True

@@ -188,6 +188,9 @@ class SetpointNode(CvtNode):
 
     def tick(self) -> None:
         if self.t0 is None:
+            # Before the plant's time 0: the profile's first value, so that a controller that
+            # waits for a setpoint (wait_for_setpoint) has it when the plant starts.
+            self.pub.publish(Float64(data=float(self.profile(0.0))))
             return
         now_ns = self.get_clock().now().nanoseconds
         self.last_tick_ns = now_ns
