@@ -146,7 +146,7 @@ class ControllerNode(CvtNode):
         # than everything else the controller does (in lockstep, twenty thousand a second).
         self.wire = Wire()
         self.state_sub = self.create_subscription(PlantState, "/cvt/state", self.on_state_data, control, raw=True)
-        setpoint_sub = self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
+        self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
         self.create_subscription(TorquePreview, "/cvt/torque_preview", self.on_preview,
                                  LATEST_QOS if self.sim_time else REALTIME_CONTROL_QOS)
         # The plant waits for this before its first sample: the state reader matched, and with
@@ -154,10 +154,8 @@ class ControllerNode(CvtNode):
         # answers, and a setpoint published before both sides of its link had matched is lost: on
         # a loaded machine the run started without one for up to a second (the setpoint node
         # repeats its profile's first value until the plant starts).
-        if own["wait_for_setpoint"] and not self.sim_time:
-            self.ready = ReadyMarker(self, lambda: [self.state_sub, setpoint_sub], lambda: self.setpoint_received)
-        else:
-            self.ready = ReadyMarker(self, lambda: [self.state_sub])
+        waits = own["wait_for_setpoint"] and not self.sim_time
+        self.ready = ReadyMarker(self, lambda: [self.state_sub], (lambda: self.setpoint_received) if waits else None)
         if self.sim_time:
             # Wall time: simulated time stands still while the plant waits for us.
             self.create_timer(0.05, self.check_wait, clock=Clock(clock_type=ClockType.STEADY_TIME))
