@@ -128,26 +128,15 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
     xs = np.linspace(lo, hi, n + 1)
     cell = coarse = (hi - lo) / n if n else 0.0
     nears = [g for g in (_near_grid(c, h, lo, hi, cell, refine) for c, h in guesses) if g is not None] if n else []
+    grids = [xs, *nears]
     slopes: FloatArray | None
-    vals, slopes = _sloped(cost, [xs, *nears], lo, hi)
-    corner_seen = False
-    lowest, start = float(np.min(vals[:n + 1])), n + 1
-    chosen: tuple[FloatArray, int] | None = None
-    for near in nears:
-        k = int(np.argmin(vals[start:start + near.size]))
-        inside = 0 < k < refine or (k == 0 and near[0] == lo) or (k == refine and near[-1] == hi)
-        if inside and vals[start + k] <= lowest:  # (a tie: the same end, on the finer grid)
-            lowest, chosen = float(vals[start + k]), (near, start)
-        start += near.size
-    if chosen is not None:
-        # A guess's grid holds the lowest point, inside it or at an end of [lo, hi]: on from
-        # there. Where it spans that end's whole cell, a corner there is checked.
-        near, start = chosen
-        corner_seen = float(near[-1] - near[0]) >= cell * (1.0 - 1e-9)
-        xs, vals, slopes = near, vals[start:start + near.size], slopes[start:start + near.size]
-        cell = float(near[1] - near[0])
-    else:
-        vals, slopes = vals[:n + 1], slopes[:n + 1]
+    vals, slopes = _sloped(cost, grids, lo, hi)
+    j, at = _chosen_grid(grids, vals, lo, hi)
+    xs, vals, slopes = grids[j], vals[at:at + grids[j].size], slopes[at:at + grids[j].size]
+    # Going on from a guess's grid that spans an end's whole cell, a corner there is checked.
+    corner_seen = j > 0 and float(xs[-1] - xs[0]) >= cell * (1.0 - 1e-9)
+    if j > 0:
+        cell = float(xs[1] - xs[0])
     i = int(np.argmin(vals))
     best_x, best_v = float(xs[i]), float(vals[i])
     bracket: tuple[float, float] | None = None
@@ -205,6 +194,21 @@ def _sloped(cost: BatchCost, grids: Sequence[FloatArray], lo: float, hi: float) 
     both = cost(np.concatenate([pts, partner]))
     vals = both[:m]
     return vals, (both[m:] - vals) / (partner - pts)
+
+
+def _chosen_grid(grids: list[FloatArray], vals: FloatArray, lo: float, hi: float) -> tuple[int, int]:
+    """Which of the first batch's grids the search goes on from, and where its values start:
+    a guess's grid (after the first) that holds the lowest point, inside it or at an end of
+    [lo, hi] (a tie: the same end, on the finer grid), else the first grid."""
+    chosen, lowest, start = (0, 0), float(np.min(vals[:grids[0].size])), grids[0].size
+    for j, near in enumerate(grids[1:], 1):
+        k = int(np.argmin(vals[start:start + near.size]))
+        last = near.size - 1
+        inside = 0 < k < last or (k == 0 and near[0] == lo) or (k == last and near[-1] == hi)
+        if inside and vals[start + k] <= lowest:
+            chosen, lowest = (j, start), float(vals[start + k])
+        start += near.size
+    return chosen
 
 
 def _near_grid(centre: float, half: float, lo: float, hi: float, cell: float, refine: int) -> FloatArray | None:
