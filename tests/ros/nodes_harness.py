@@ -113,7 +113,7 @@ class Nodes:
 class Probe:
     """A test node: publishes setpoints, collects states and period reports."""
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, *, setpoint_writer: bool = True) -> None:
         self.node = Node(name)
         self.states: list[Any] = []
         self.last_raw_state = b""
@@ -126,6 +126,12 @@ class Probe:
                 self.node.create_subscription(CycleReport, "/cvt/cycle", self.cycles.append, STREAM_QOS)]
         # A plant waiting for its readers waits for this probe to be matched (spin it meanwhile).
         self.ready = ReadyMarker(self.node, lambda: subs)
+        self.setpoint_pub: Any = None
+        if setpoint_writer:
+            self.add_setpoint_writer()
+
+    def add_setpoint_writer(self) -> None:
+        """The /cvt/torque_setpoint writer (made at start unless ``setpoint_writer`` is False)."""
         self.setpoint_pub = self.node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
 
     def _on_state(self, data: bytes) -> None:

@@ -20,6 +20,7 @@ pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_script
 from nodes_harness import Nodes, Probe, exe
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
+from std_msgs.msg import Float64
 
 from cvt_sim.nodes.controller import GUARD_FACTOR, GUARD_SPARED, GUARD_WINDOW, solve_guard
 from cvt_sim.wire.convert import stamp_ns
@@ -304,38 +305,22 @@ def test_a_controller_waiting_for_its_setpoint_holds_the_real_time_plant_until_i
     # In real time the plant does not wait for answers: a setpoint published before the
     # controller's reader matched its writer is lost, and the run starts without one (a loaded
     # machine's discovery took a second of the demo's launch). wait_for_setpoint holds the
-    # plant's clock until the controller's setpoint reader has matched a writer.
-    import rclpy
-    from std_msgs.msg import Float64
-
-    from cvt_sim.nodes.qos import COMMAND_QOS, STREAM_QOS
-    from cvt_sim.nodes.ready import ReadyMarker
-    from cvt_sim_interfaces.msg import CycleReport
-
-    node = rclpy.create_node("probe_late_setpoint")
-    cycles: list[Any] = []
-    sub = node.create_subscription(CycleReport, "/cvt/cycle", cycles.append, STREAM_QOS)
-    ReadyMarker(node, lambda: [sub])
-
-    def spin(seconds: float, until: Any = lambda: False, publish: Any = None) -> bool:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            if publish is not None:
-                publish.publish(Float64(data=600.0))
-            rclpy.spin_once(node, timeout_sec=0.05)
-            if until():
-                return True
-        return False
-
+    # plant's clock until the controller has a setpoint.
+    probe = Probe("probe_late_setpoint", setpoint_writer=False)
     nodes.start("controller", "-p", "wait_for_setpoint:=true")
-    nodes.start("plant", "-p", "publish_rate_hz:=200.0", "-p", "realtime_min_subscribers:=1")
-    spin(4.0)
-    assert not cycles, "the plant started before the controller had a setpoint writer"
-    pub = node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
-    assert spin(30.0, lambda: len(cycles) >= 4, pub), nodes.log("plant")[-600:]
-    first = sorted(cycles, key=lambda c: c.period_index)[:4]
+    nodes.start("plant", "-p", "publish_rate_hz:=200.0", "-p", "realtime_min_subscribers:=2")
+    probe.spin_until(lambda: False, 4.0)
+    assert not probe.cycles, "the plant started before the controller had a setpoint"
+    probe.add_setpoint_writer()
+
+    def four() -> bool:
+        probe.setpoint_pub.publish(Float64(data=600.0))
+        return len(probe.cycles) >= 4
+
+    assert probe.spin_until(four, 30.0), nodes.log("plant")[-600:]
+    first = sorted(probe.cycles, key=lambda c: c.period_index)[:4]
     assert [c.period_index for c in first] == [0, 1, 2, 3]
     # Period 0 runs before any command; the first commanded one already aims at the setpoint.
     assert first[1].torque_reference == 600.0 and first[1].actuator == 1, [(c.torque_reference, c.actuator)
                                                                           for c in first]
-    node.destroy_node()
+    probe.close()
