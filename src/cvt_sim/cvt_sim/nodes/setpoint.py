@@ -122,8 +122,8 @@ class SetpointNode(CvtNode):
         d("preview_interval", 0.005, ParameterDescriptor(description="torque_preview: point spacing [s], (0, 1]"))
         d("publish_rate_hz", 20.0, ParameterDescriptor(description="publication rate [Hz], (0, 1000]"))
         d("start_with_plant", True, ParameterDescriptor(
-            description="start the profile at the plant's time 0 (its epoch, from /cvt/parameters), else at this "
-                        "node's start"))
+            description="start the profile at the plant's time 0 (its epoch, from /cvt/parameters; until then "
+                        "the profile's first value is published), else at this node's start"))
         g = lambda name: self.get_parameter(name).value
         self.profile = make_profile(
             str(g("profile")), value=float(g("value")), times=[float(v) for v in g("times")],
