@@ -48,7 +48,7 @@ def floor_main(out: str) -> None:
     from mcap.writer import CompressionType, Writer
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    from cvt_sim.nodes.recorder import KNOWN_TOPICS, get_message
+    from cvt_sim.nodes.topics import KNOWN_TOPICS, get_message
     from cvt_sim.wire.msgdefs import full_definition
 
     stop = [False]

@@ -22,8 +22,6 @@ parameters.
 
 from __future__ import annotations
 
-import fnmatch
-import importlib
 import shutil
 import threading
 import time
@@ -41,19 +39,9 @@ from ..model.params import FieldSpec
 from .base import CvtNode, RateLimitedLog, run_node, take_queued
 from .diagnostics import DiagnosticsPublisher
 from .ready import ReadyMarker
+from .topics import KNOWN_TOPICS, get_message, new_offered, wanted
 
 _NS_MAX = {"sec": 2147483647, "nsec": 4294967295}
-
-
-def get_message(type_name: str) -> Any:
-    """The Python class of ``pkg/msg/Type`` (rosidl_runtime_py's lookup, which the wheels lack)."""
-    parts = type_name.split("/")
-    if len(parts) != 3 or parts[1] != "msg":
-        raise ValueError(f"{type_name!r} is not a message type (pkg/msg/Type)")
-    try:
-        return getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
-    except (ImportError, AttributeError):
-        raise ValueError(f"message type {type_name} is not installed here") from None
 
 
 def qos_dict(profile: Any) -> dict[str, Any]:
@@ -72,21 +60,8 @@ def qos_dict(profile: Any) -> dict[str, Any]:
     }
 
 
-# cvt_sim's own topics, subscribed from the start so that nothing published
-# before the next discovery poll is missed (others are found by polling).
-# The parameters first: a plant matches a recorder's readers in the order they
-# were announced, and starts a lockstep run once its /cvt/state reader is matched.
-KNOWN_TOPICS = {
-    "/cvt/parameters": ("std_msgs/msg/String", True),
-    "/cvt/joint_states": ("sensor_msgs/msg/JointState", False),
-    "/cvt/spring_torque": ("std_msgs/msg/Float64", False),
-    "/cvt/state": ("cvt_sim_interfaces/msg/PlantState", False),
-    "/cvt/cycle": ("cvt_sim_interfaces/msg/CycleReport", False),
-    "/cvt/pwm_cmd": ("cvt_sim_interfaces/msg/PwmCommand", False),
-    "/cvt/torque_setpoint": ("std_msgs/msg/Float64", False),
-    "/cvt/torque_preview": ("cvt_sim_interfaces/msg/TorquePreview", False),
-    "/clock": ("rosgraph_msgs/msg/Clock", False),
-}
+# cvt_sim's own topics (KNOWN_TOPICS) are subscribed from the start, so that nothing
+# published before the next discovery poll is missed (others are found by polling).
 
 
 # The plant's sample streams: if some arrive and another does not, the recording is broken.
@@ -138,7 +113,7 @@ class RecorderNode(CvtNode):
         self.log = RateLimitedLog(self)
         self.get_logger().info(f"recording {', '.join(self.patterns)} to {self.bag.directory}")
         for topic, (type_name, latched) in KNOWN_TOPICS.items():
-            if self._wanted(topic):
+            if wanted(topic, self.patterns):
                 self._subscribe(topic, type_name, reliable=True, latched=latched)
         # The plant waits until these have matched its writers (on this side): none of its first samples is lost.
         self.ready = ReadyMarker(self, self._plant_streams)
@@ -170,9 +145,6 @@ class RecorderNode(CvtNode):
         with self.lock:
             return [self.subs[t] for t in topics if self.subs.get(t) is not None]
 
-    def _wanted(self, topic: str) -> bool:
-        return any(fnmatch.fnmatchcase(topic, p) for p in self.patterns)
-
     def discover(self) -> None:
         with self.lock:
             subs = list(self.subs.items())
@@ -181,15 +153,8 @@ class RecorderNode(CvtNode):
                 self.offered.add(topic)
                 self.offered_at.setdefault(topic, time.monotonic())
         self._check_blackout()
-        for topic, types in self.get_topic_names_and_types():
-            if topic in self.subs or not self._wanted(topic):
-                continue
-            pubs = self.get_publishers_info_by_topic(topic)
-            if not pubs:
-                continue  # only subscribers so far: nothing offered to record
-            reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
-            latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs)
-            self._subscribe(topic, types[0], reliable=reliable, latched=latched)
+        for topic, type_name, reliable, latched in new_offered(self, self.subs, self.patterns):
+            self._subscribe(topic, type_name, reliable=reliable, latched=latched)
 
     def _subscribe(self, topic: str, type_name: str, *, reliable: bool, latched: bool) -> None:
         try:

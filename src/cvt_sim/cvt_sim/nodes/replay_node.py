@@ -16,7 +16,7 @@ from rosgraph_msgs.msg import Clock
 from ..bag.reader import BagError, bag_topics, raw_messages
 from .base import CvtNode, ros_time
 from .qos import STREAM_QOS
-from .recorder import get_message
+from .topics import get_message
 
 
 def offered_qos(offered: list[dict[str, Any]]) -> QoSProfile:
