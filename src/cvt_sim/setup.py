@@ -32,6 +32,7 @@ setup(
             "setpoint = cvt_sim.nodes.setpoint:main",
             "recorder = cvt_sim.nodes.recorder:main",
             "replay = cvt_sim.nodes.replay:main",
+            "live_view = cvt_sim.nodes.live_view:main",
         ],
     },
 )

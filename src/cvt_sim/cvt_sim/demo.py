@@ -207,9 +207,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--log-dir", default="out/demo", help="node logs and the analysis of the recording go here")
     ap.add_argument("--bag-dir", default="bags", help="the run is recorded to BAG_DIR/demo_<date>_<time>")
     ap.add_argument("--no-record", action="store_true", help="do not record the run")
+    ap.add_argument("--live-view", type=int, metavar="PORT",
+                    help="also serve the run to Foxglove on ws://127.0.0.1:PORT (the live_view node)")
     args = ap.parse_args(argv)
     if not (math.isfinite(args.duration) and 0 < args.duration <= 3600):
         ap.error(f"--duration = {args.duration!r} is out of range: allowed (0, 3600] s")
+    if args.live_view is not None and not 1 <= args.live_view <= 65535:
+        ap.error(f"--live-view = {args.live_view} is out of range: allowed 1..65535")
     return args
 
 
@@ -235,6 +239,7 @@ def node_commands(args: argparse.Namespace, bag: Path, readers: int) -> dict[str
         "setpoint": [*node_command("setpoint"), "--ros-args", "-p", "profile:=steps",
                      "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}", "-p", "value:=600.0",
                      *sim],
+        "live_view": [*node_command("live_view"), "--ros-args", "-p", f"port:={args.live_view}"],
     }
 
 
@@ -337,7 +342,8 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
 
     record = not args.no_record
     bag = Path(args.bag_dir) / datetime.now().strftime("demo_%Y%m%d_%H%M%S")
-    cmds = node_commands(args, bag, 3 if record else 2)  # controller, this monitor (and the recorder)
+    # The plant's /cvt/state readers: controller, this monitor (and the recorder, the live view).
+    cmds = node_commands(args, bag, 2 + record + (args.live_view is not None))
     # Ctrl-C (or SIGTERM) sets a flag: the run then stops its nodes, the recorder
     # last, and prints what it has (rclpy's own handler would tear the context down).
     stop_requested = threading.Event()
@@ -349,7 +355,8 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
     recorder = start(cmds["recorder"], logs / "recorder.log", env) if record else None
     try:
         # Controller and setpoint first, so that the plant's first samples find them.
-        for name in ("setpoint", "controller", "plant"):
+        live = ("live_view",) if args.live_view is not None else ()
+        for name in (*live, "setpoint", "controller", "plant"):
             procs[name] = start(cmds[name], logs / f"{name}.log", env)
             if name == "controller":
                 time.sleep(0.5)
@@ -406,6 +413,11 @@ def main(argv: list[str] | None = None) -> int:
     if not args.json:
         print(f"cvt_sim demo: {args.duration:g} s simulated, {args.clock} clock, {args.strategy} strategy, "
               f"{args.machine} machine; node logs in {logs}", file=sys.stderr, flush=True)
+        if args.live_view is not None:
+            from .viewing.layout import LAYOUT_FILE
+
+            print(f"live view: in Foxglove, Open connection, Foxglove WebSocket, ws://127.0.0.1:{args.live_view}; "
+                  f"layout {LAYOUT_FILE}", file=sys.stderr, flush=True)
     summary = run(args, logs, env)
     if args.json:
         print(json.dumps(summary))

@@ -16,7 +16,8 @@ import sys
 from pathlib import Path
 
 # [s] from SIGINT to exit, by node: its documented shutdown bound and a margin.
-STOP_BOUND = {"plant": 15.0, "recorder": 30.0, "controller": 10.0, "setpoint": 10.0, "replay": 10.0}
+STOP_BOUND = {"plant": 15.0, "recorder": 30.0, "controller": 10.0, "setpoint": 10.0, "replay": 10.0,
+              "live_view": 10.0}
 
 
 def node_command(name: str) -> list[str]:

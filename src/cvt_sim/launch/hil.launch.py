@@ -2,6 +2,7 @@
 
     ros2 launch cvt_sim hil.launch.py [clock_mode:=realtime|lockstep] [strategy:=threshold|optimal|predictive]
                                       [setpoint:=600.0] [publish_rate_hz:=1000.0] [with_setpoint:=true]
+                                      [live_view:=false] [live_view_port:=8765]
 """
 
 import os
@@ -25,6 +26,9 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("setpoint", default_value="600.0", description="constant torque setpoint [N*m]"),
         DeclareLaunchArgument("publish_rate_hz", default_value="1000.0", description="plant sample rate [Hz]"),
         DeclareLaunchArgument("with_setpoint", default_value="true", description="start the setpoint node"),
+        DeclareLaunchArgument("live_view", default_value="false",
+                              description="start the Foxglove live view (ws://127.0.0.1:live_view_port)"),
+        DeclareLaunchArgument("live_view_port", default_value="8765", description="the live view's port"),
         Node(package="cvt_sim", executable="plant", name="plant", output="screen",
              parameters=[params, {"clock_mode": clock_mode,
                                   "publish_rate_hz": LaunchConfiguration("publish_rate_hz")}]),
@@ -35,4 +39,7 @@ def generate_launch_description() -> LaunchDescription:
              condition=IfCondition(LaunchConfiguration("with_setpoint")),
              parameters=[{"profile": "constant", "value": LaunchConfiguration("setpoint"),
                           "use_sim_time": use_sim_time}]),
+        Node(package="cvt_sim", executable="live_view", name="live_view", output="screen",
+             condition=IfCondition(LaunchConfiguration("live_view")),
+             parameters=[{"port": LaunchConfiguration("live_view_port")}]),
     ])

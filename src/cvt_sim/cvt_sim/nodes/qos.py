@@ -33,3 +33,8 @@ LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Re
 # State that a late joiner needs (the run's parameters): the last one, kept for it.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# A viewer's readers (the live view): best effort, so that a viewer that falls
+# behind loses messages, never holds back a writer (a lockstep plant's keep-all
+# streams wait for every reliable reader).
+VIEWER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
