@@ -24,7 +24,9 @@ def nodes(tmp_path: Path, ros: None) -> Iterator[Nodes]:
     n = Nodes(tmp_path)
     yield n
     codes = n.close()
-    assert all(c == 0 for c in codes.values()), (codes, {k: n.log(k)[-2000:] for k in codes})
+    bad = [k for k, c in codes.items() if c != 0]
+    if bad:  # pytest.fail prints its text whole, where an assertion's would be cut
+        pytest.fail(f"exit codes {codes}\n" + "\n".join(f"--- {k}.log (end)\n{n.log(k)[-4000:]}" for k in bad))
 
 
 @pytest.fixture
