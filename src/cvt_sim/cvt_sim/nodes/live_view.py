@@ -78,6 +78,15 @@ class LiveViewNode(CvtNode):
         self.relayed = 0
         self.min_gap_ns = int(1e9 / s["max_rate_hz"]) if s["max_rate_hz"] > 0 else 0
         self.last_sent: dict[str, int] = {}  # topic: publish time of the last message passed on [ns]
+        self.takers = Node(f"{self.get_name()}_takers", namespace=self.get_namespace(), context=self.context,
+                           use_global_arguments=False)
+        for topic, (type_name, latched) in {**KNOWN_TOPICS, **DIAGNOSTICS}.items():
+            if wanted(topic, self.patterns):
+                self._offer(fox, topic, type_name, latched)
+        self.discover()
+        # The server last: a client then finds every channel so far in its first advertisement.
+        # (A channel added while a client is connected is advertised to it too, but a subscription
+        # that follows at once can reach the server first and be refused as an unknown channel.)
         try:
             self.server = fox.start_server(name="cvt_sim", host=s["host"], port=s["port"])
         except Exception as exc:  # the SDK raises its own error for a port in use or an address not here
@@ -86,12 +95,6 @@ class LiveViewNode(CvtNode):
         self.get_logger().info(f"Foxglove live view on ws://{s['host']}:{self.port} "
                                f"(Foxglove: Open connection, Foxglove WebSocket), offering "
                                f"{', '.join(self.patterns)}")
-        self.takers = Node(f"{self.get_name()}_takers", namespace=self.get_namespace(), context=self.context,
-                           use_global_arguments=False)
-        for topic, (type_name, latched) in {**KNOWN_TOPICS, **DIAGNOSTICS}.items():
-            if wanted(topic, self.patterns):
-                self._offer(fox, topic, type_name, latched)
-        self.discover()
         self.create_timer(s["discovery_interval_s"], self.discover)
         self.running = True
         self.listened = False  # a client listens to some channel
