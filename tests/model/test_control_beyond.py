@@ -168,6 +168,30 @@ def test_predictive_plan_is_no_worse_than_the_threshold_start() -> None:
     assert plan.solve_time > 0.0 and plan.evaluations > 0
 
 
+@pytest.mark.parametrize("terminal", [0, 1, 2])
+def test_predictive_cost_counts_its_terminal_periods_in_batch_and_one_by_one_alike(terminal: int) -> None:
+    from cvt_sim.model import threshold_on_time
+    from cvt_sim.model.predictive import _HorizonSearch
+
+    plant, refs, period = _moving_plant(), [600.0, 650.0], 0.02
+    lim, settings = ActuatorLimits(min_dwell=5e-5), PredictiveSettings(horizon=2, terminal_periods=terminal)
+    plan = solve_horizon(plant, refs, period, limits=lim, settings=settings)
+    # The plan's cost, rebuilt on a plant: its two periods, then `terminal` under the threshold rule.
+    q = plant.clone()
+    want = sum(rep.tracking_error ** 2 for rep in q.run_periods([plan.command(j) for j in range(2)]).periods)
+    for _ in range(terminal):
+        u = lim.project(min(threshold_on_time(q, refs[-1], margin=0.0, period=period), lim.highest(period)), period)
+        want += q.run_periods([PwmCommand(Actuator.CLUTCH, u, period, refs[-1])]).periods[0].tracking_error ** 2
+    assert plan.cost == pytest.approx(want, rel=1e-9)
+    # The batch scores candidates as the one-by-one run does, terminal periods included.
+    search = _HorizonSearch(plant, refs, period, lim, settings)
+    us = np.linspace(1e-4, 2e-3, 7)
+    batch = search.costs(plant, 0, us, plan.on_times[1:])
+    one_by_one = [search.run(plant, 0, [float(u), *plan.on_times[1:]])[0] for u in us]
+    assert batch == pytest.approx(one_by_one, rel=1e-9)
+    assert len({round(float(c), 3) for c in batch}) == len(us)  # candidates that differ, not one value
+
+
 def test_predictive_tracks_a_moving_reference_better_than_the_paper_rule() -> None:
     p = Parameters().replace(**ROAD)
     ref = lambda t: 400.0 + 200.0 * math.sin(2.0 * math.pi * t)

@@ -18,9 +18,11 @@ flywheel are in them: the candidates of one on-time are predicted together
 model is run on a :class:`Plant`. The search is coordinate descent: each
 u_j in turn over its interval, by a grid and then finer grids around its
 best point (each one batch) down to ``xatol``, compared with u_j = 0 (skip
-the pulse, which the dwell limit makes worth having). A terminal cost (one
-more period under the threshold rule) keeps the plan from deferring pulses
-past the horizon. Each candidate is scored on the periods it affects only
+the pulse, which the dwell limit makes worth having). ``terminal_periods``
+more periods under the threshold rule can be added to the cost, a terminal
+cost against deferring pulses past the horizon; none is the default, since
+in the closed loop each one made the tracking worse and the solve slower
+(docs/control.md). Each candidate is scored on the periods it affects only
 (the prefix state is cached).
 """
 
@@ -51,6 +53,8 @@ PREDICTIVE_FIELDS: tuple[FieldSpec, ...] = (
               default=1e-7, read_only=True),
     FieldSpec("max_evaluations", "", "predictive: refining grids per on-time search, at most", low=1, high=1000,
               kind=int, default=20, read_only=True),
+    FieldSpec("terminal_periods", "periods", "predictive: periods under the threshold rule after the horizon that "
+              "the cost also counts (0: none)", low=0, high=4, kind=int, default=0, read_only=True),
 )
 GRID = 24  # cells of an on-time search's first grid
 GUESS_CELLS = 64  # half-width of the grid around the plan's on-time, in xatol (it moves little per period)
@@ -64,6 +68,7 @@ class PredictiveSettings:
     passes: int = 1           # coordinate-descent sweeps per solve
     xatol: float = 1e-7       # on-time resolution of the search [s] (0.2 N*m of winding at 2000 rad/s)
     max_evaluations: int = 20  # refining grids per on-time search, at most
+    terminal_periods: int = 0  # threshold-rule periods after the horizon in the cost (see tail)
 
     def __post_init__(self) -> None:
         for spec in PREDICTIVE_FIELDS:
@@ -140,17 +145,18 @@ class _HorizonSearch:
         return total, p
 
     def tail(self, end: Plant) -> float:
-        """The terminal cost: one more period under the threshold rule from the horizon's end.
-
-        Without it the horizon's last pulse shows its cost but not its benefit,
-        and the plan keeps deferring pulses past its end.
-        """
+        """The terminal cost: ``terminal_periods`` more periods under the threshold rule from the
+        horizon's end (0.0 for none), the last reference held."""
+        if not self.settings.terminal_periods:
+            return 0.0
         p = end.clone()
         ref, act, period = self.references[-1], self.acts[-1], self.period
-        u = self.tail_on_time(threshold_on_time(p, ref, margin=0.0, period=period, actuator=act))
-        self.evals += 1
-        rep = p.run_periods([PwmCommand(act, u, period, ref)]).periods[0]
-        return float(rep.tracking_error ** 2)
+        total = 0.0
+        for _ in range(self.settings.terminal_periods):
+            u = self.tail_on_time(threshold_on_time(p, ref, margin=0.0, period=period, actuator=act))
+            self.evals += 1
+            total += float(p.run_periods([PwmCommand(act, u, period, ref)]).periods[0].tracking_error ** 2)
+        return total
 
     def tail_on_time(self, reach: float) -> float:
         """The terminal period's on-time from the threshold rule's ``reach`` [s], within the limits."""
@@ -184,22 +190,21 @@ class _HorizonSearch:
         total = np.zeros(m)
         exact = np.ones(m, dtype=bool)
         ons: list[FloatArray | float] = [first, *rest]
-        for i, on in enumerate(ons):
-            jj = j + i
-            b = predict_periods(tables, z, self.acts[jj], np.broadcast_to(on, (m,)), period, self.references[jj])
+        steps: list[tuple[Actuator, FloatArray | float | None, float]] = [
+            (self.acts[j + i], on, self.references[j + i]) for i, on in enumerate(ons)]
+        if j + len(ons) == self.n and self.acts[-1] is not Actuator.NONE:
+            steps += [(self.acts[-1], None, self.references[-1])] * self.settings.terminal_periods
+        for act, on, ref in steps:
+            if on is None:  # a terminal period: each candidate's threshold on-time from where it stands
+                on = np.array([self.tail_on_time(float(x))
+                               for x in threshold_on_times(tables, z, act, period, ref, margin=0.0)])
+            b = predict_periods(tables, z, act, np.broadcast_to(on, (m,)), period, ref)
             total += b.error_sq
             exact &= b.exact
             z = b.end
             if params.road_load_active:  # held over each period, updated at its end (as the plant does)
                 z[:, TOUT] = [roadload.load_torque(params, float(w)) for w in z[:, W3]]
-        self.evals += m * len(ons)
-        if j + len(ons) == self.n and self.acts[-1] is not Actuator.NONE:
-            ref, act = self.references[-1], self.acts[-1]
-            u = [self.tail_on_time(float(x)) for x in threshold_on_times(tables, z, act, period, ref, margin=0.0)]
-            b = predict_periods(tables, z, act, np.array(u), period, ref)
-            total += b.error_sq
-            exact &= b.exact
-            self.evals += m
+        self.evals += m * len(steps)
         for i in np.flatnonzero(~exact).tolist():
             total[i] = self.run(start, j, [float(first[i]), *rest])[0]
         return total
