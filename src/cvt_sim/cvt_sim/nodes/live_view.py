@@ -103,8 +103,9 @@ class LiveViewNode(CvtNode):
 
     def discover(self) -> None:
         fox = _foxglove()
-        for topic, type_name, _, latched in new_offered(self, self.channels, self.patterns):
-            self._offer(fox, topic, type_name, latched)
+        for topic, type_name, reliable, latched in new_offered(self, self.channels, self.patterns):
+            # A reliable reader would not match a best-effort writer: such a topic is read best effort.
+            self._offer(fox, topic, type_name, latched and reliable)
 
     def _offer(self, fox: Any, topic: str, type_name: str, latched: bool) -> None:
         """A reader and a channel for ``topic``; a type not installed here is skipped with a warning."""
