@@ -9,7 +9,7 @@ shows a bag. In Foxglove: Open connection, Foxglove WebSocket,
 ``ws://HOST:PORT``.
 
 A viewer never holds back the run: its readers are best effort, keep-last
-(a latched topic's one message is read reliably), and a slow client loses
+(a latched topic with reliable writers is read reliably), and a slow client loses
 messages, not the plant's time. A topic's messages are taken only while a
 client subscribes to its channel (a client that subscribes gets the newest
 100 first, from the reader's queue); with no client the node still receives
