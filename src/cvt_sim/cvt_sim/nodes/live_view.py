@@ -15,9 +15,9 @@ client subscribes to its channel (a client that subscribes gets the newest
 100 first, from the reader's queue); with no client the node still receives
 in DDS, about 4 % of a core beside a 1 kHz plant on the benchmarks' AMD VM,
 and about 16 % while a client takes every topic; ``max_rate_hz`` thins what
-goes to clients (not what is received), for a client that cannot keep up. It reads ``/cvt/state``, so
-it counts among the plant's ``*_min_subscribers``; it takes part in no ready
-handshake, so no run waits for it. foxglove-sdk is installed by
+goes to clients (not what is received), for a client that cannot keep up.
+It reads ``/cvt/state``, so it counts among the plant's ``*_min_subscribers``;
+it takes part in no ready handshake, so no run waits for it. foxglove-sdk is installed by
 ``launch_scripts/setup``; without it the node exits 2 naming the package.
 """
 
@@ -47,7 +47,7 @@ SETTINGS: tuple[FieldSpec, ...] = (
     FieldSpec("max_rate_hz", "Hz", "at most this many messages a second per topic go to clients (by publish "
               "time); 0: every one", low=0.0, high=1e6, default=0.0, read_only=True),
 )
-# A latched topic or a stream, by what its publishers offer; unknown topics are found by polling.
+# Offered from the start beside cvt_sim's own (other topics are found by polling): the layout shows it.
 DIAGNOSTICS = {"/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", False)}
 IDLE_SLEEP = 0.005  # [s] between takes when nothing was queued
 UNHEARD_SLEEP = 0.05  # [s] between looks while no client listens to any channel
@@ -70,7 +70,7 @@ class LiveViewNode(CvtNode):
         super().__init__("live_view")
         s = self.declare_settings(SETTINGS)
         self.refuse_unknown_overrides()
-        fox = _foxglove()
+        self.fox = _foxglove()
         self.patterns = [str(p) for p in s["topics"]]
         self.schemas: dict[str, Any] = {}
         self.channels: dict[str, tuple[Any, Any]] = {}  # topic: (subscription, channel)
@@ -82,13 +82,13 @@ class LiveViewNode(CvtNode):
                            use_global_arguments=False)
         for topic, (type_name, latched) in {**KNOWN_TOPICS, **DIAGNOSTICS}.items():
             if wanted(topic, self.patterns):
-                self._offer(fox, topic, type_name, latched)
+                self._offer(topic, type_name, latched)
         self.discover()
         # The server last: a client then finds every channel so far in its first advertisement.
         # (A channel added while a client is connected is advertised to it too, but a subscription
         # that follows at once can reach the server first and be refused as an unknown channel.)
         try:
-            self.server = fox.start_server(name="cvt_sim", host=s["host"], port=s["port"])
+            self.server = self.fox.start_server(name="cvt_sim", host=s["host"], port=s["port"])
         except Exception as exc:  # the SDK raises its own error for a port in use or an address not here
             raise ValueError(f"live_view: cannot listen on {s['host']}:{s['port']} (host, port): {exc}") from None
         self.port = int(self.server.port)
@@ -102,18 +102,17 @@ class LiveViewNode(CvtNode):
         self.taker.start()
 
     def discover(self) -> None:
-        fox = _foxglove()
         for topic, type_name, reliable, latched in new_offered(self, self.channels, self.patterns):
             # A reliable reader would not match a best-effort writer: such a topic is read best effort.
-            self._offer(fox, topic, type_name, latched and reliable)
+            self._offer(topic, type_name, latched and reliable)
 
-    def _offer(self, fox: Any, topic: str, type_name: str, latched: bool) -> None:
+    def _offer(self, topic: str, type_name: str, latched: bool) -> None:
         """A reader and a channel for ``topic``; a type not installed here is skipped with a warning."""
         try:
             msg_type = get_message(type_name)
             name = normalize(type_name)
             if name not in self.schemas:
-                self.schemas[name] = fox.Schema(name=name, encoding="ros2msg", data=full_definition(name).encode())
+                self.schemas[name] = self.fox.Schema(name=name, encoding="ros2msg", data=full_definition(name).encode())
         except (LookupError, OSError, ValueError) as exc:
             self.get_logger().warning(f"{topic} ({type_name}) not offered: {exc}")
             with self.lock:
@@ -121,7 +120,7 @@ class LiveViewNode(CvtNode):
             return
         sub = self.takers.create_subscription(msg_type, topic, lambda *a: None,
                                               LATCHED_QOS if latched else VIEWER_QOS, raw=True)
-        channel = fox.Channel(topic, schema=self.schemas[name], message_encoding="cdr")
+        channel = self.fox.Channel(topic, schema=self.schemas[name], message_encoding="cdr")
         with self.lock:
             self.channels[topic] = (sub, channel)
 
