@@ -62,6 +62,9 @@ def test_real_time_configure_activate_deactivate_cleanup_shutdown(nodes: Nodes, 
     assert probe.spin_until(lambda: probe.node.count_publishers("/cvt/state") == 1, 10.0)
     assert _quiet(probe), "configured but not active: the clock must not run"
 
+    # The setpoint first: a controller without one sends nothing, and a setpoint that comes
+    # only after activation (slow on one core) lets the watchdog trip before the first command.
+    probe.publish_setpoint(300.0, 0.2)
     assert m.set(Transition.TRANSITION_ACTIVATE)
     assert m.state() == "active"
     probe.publish_setpoint(300.0, 0.2)
