@@ -129,7 +129,9 @@ class _HorizonSearch:
         self.cap = model.params.max_spring_torque
         self.top_ref = max(abs(r) for r in references)
         self.evals = 0
-        self.prefixes: dict[tuple[float, ...], Plant] = {(): model}
+        # Each plan prefix's plant at its end, with the cost of its last period.
+        self.prefixes: dict[tuple[float, ...], tuple[float, Plant]] = {(): (0.0, model)}
+        self.highs: dict[tuple[int, int], float] = {}
 
     def run(self, start: Plant, j: int, ons: list[float]) -> tuple[float, Plant]:
         """Cost of periods j.. from ``start`` with on-times ``ons`` (for j, j+1, ...), and the end plant."""
@@ -173,10 +175,14 @@ class _HorizonSearch:
         """
         if self.acts[j] is Actuator.NONE:
             return 0.0
-        bound = min(self.cap, 2.0 * self.top_ref + 0.1 * self.cap)
-        reach = threshold_on_time(start, math.copysign(bound, self.references[j]), margin=0.0, period=self.period,
-                                  actuator=self.acts[j])
-        return min(self.limits.highest(self.period), reach)
+        key = (id(start), j)  # starts are the prefixes' plants, alive for the whole solve
+        if key not in self.highs:
+            bound = min(self.cap, 2.0 * self.top_ref + 0.1 * self.cap)
+            # The batch rule for one state: its scan is vectorised, the sequential one's is not.
+            reach = threshold_on_times(self.model.tables, start.augmented_state()[None, :], self.acts[j], self.period,
+                                       math.copysign(bound, self.references[j]), margin=0.0)
+            self.highs[key] = min(self.limits.highest(self.period), float(reach[0]))
+        return self.highs[key]
 
     def costs(self, start: Plant, j: int, first: FloatArray, rest: list[float]) -> FloatArray:
         """:meth:`run`'s cost for each on-time of ``first`` in period j (``rest`` after it), in one batch.
@@ -203,15 +209,16 @@ class _HorizonSearch:
             exact &= b.exact
             z = b.end
             if params.road_load_active:  # held over each period, updated at its end (as the plant does)
-                z[:, TOUT] = [roadload.load_torque(params, float(w)) for w in z[:, W3]]
+                z[:, TOUT] = roadload.load_torques(params, z[:, W3])
         self.evals += m * len(steps)
         for i in np.flatnonzero(~exact).tolist():
             total[i] = self.run(start, j, [float(first[i]), *rest])[0]
         return total
 
-    def interior(self, j: int, start: Plant, rest: list[float],
-                 guess: float | None = None) -> list[tuple[float, float]]:
-        """(cost, u) of the best pulse in [min_dwell, highest] for period j.
+    def interior(self, j: int, start: Plant, rest: list[float], guess: float | None = None,
+                 extra: tuple[float, ...] = ()) -> tuple[list[tuple[float, float]], list[float]]:
+        """(cost, u) of the best pulse in [min_dwell, highest] for period j, and the costs of the
+        on-times ``extra`` (outside that interval or not), taken in the search's first batch.
 
         A grid over the interval (its ends included), then finer grids around the best
         point down to ``xatol``, each one batch of predictions; ``guess`` (the plan's
@@ -219,47 +226,74 @@ class _HorizonSearch:
         """
         limits, settings, period = self.limits, self.settings, self.period
         lo, hi = max(limits.min_dwell, 0.0), self.highest(start, j)
-        if hi <= 0.0 or hi < lo:
-            return []
+        extras = np.array(extra, dtype=float)
+        taken: list[float] = []
 
         def cost(us: FloatArray) -> FloatArray:
-            return self.costs(start, j, us, rest)
+            if taken or not extra:
+                return self.costs(start, j, us, rest)
+            both = self.costs(start, j, np.concatenate([us, extras]), rest)
+            taken.extend(both[us.size:].tolist())
+            return both[:us.size]
 
+        if hi <= 0.0 or hi < lo:
+            return [], (self.costs(start, j, extras, rest).tolist() if extra else [])
         if hi - lo <= settings.xatol:
-            return [(float(cost(np.array([hi]))[0]), hi)]
+            return [(float(cost(np.array([hi]))[0]), hi)], taken
         guesses = [] if guess is None or guess <= 0.0 else [(guess, GUESS_CELLS * settings.xatol)]
         x, v = minimize_on_grids(cost, lo, hi, GRID, xatol=settings.xatol, rounds=settings.max_evaluations,
                                  guesses=guesses)
-        return [(v, limits.project(x, period))]
+        return [(v, limits.project(x, period))], taken
 
     def descend(self, plan: list[float], first: int) -> tuple[float, list[float]]:
-        """Coordinate descent over periods first.. (settings.passes sweeps); (cost from first, plan)."""
-        run, n = self.run, self.n
+        """Coordinate descent over periods first.. (settings.passes sweeps); (cost from first, plan).
+
+        Each period's search also prices skipping its pulse and keeping the plan's, in its
+        first batch; the periods before it come from the cached prefixes.
+        """
         plan = list(plan)
-        starts: list[Plant] = [self.prefix_at(first, plan)]
-        for i in range(first, n - 1):
-            starts.append(run(starts[-1], i, [plan[i]])[1])
-        best = run(starts[0], first, plan[first:])[0]
+        best: float | None = None
         for _ in range(self.settings.passes):
-            for j in range(first, n):
+            for j in range(first, self.n):
                 if self.acts[j] is Actuator.NONE:
                     continue
-                start = starts[j - first]
-                head = run(starts[0], first, plan[first:j])[0] if j > first else 0.0
-                rest = plan[j + 1:]
-                cands = [(run(start, j, [0.0, *rest])[0], 0.0), *self.interior(j, start, rest, plan[j])]
-                c, u = min(cands)
+                head = self.chain_cost(first, plan, stop=j)
+                pulses, (zero, present) = self.interior(j, self.prefix_at(j, plan), plan[j + 1:], plan[j],
+                                                        extra=(0.0, plan[j]))
+                if best is None:
+                    best = head + present
+                c, u = min([(zero, 0.0), *pulses])
                 if head + c < best:
                     plan[j], best = u, head + c
-                    for i in range(j, n - 1):
-                        starts[i + 1 - first] = run(starts[i - first], i, [plan[i]])[1]
-        return best, plan
+        return (self.chain_cost(first, plan) if best is None else best), plan
+
+    def prefix(self, key: tuple[float, ...]) -> tuple[float, Plant]:
+        """(cost of the last period, plant at the end) of the plan prefix ``key``, run once per solve."""
+        if key not in self.prefixes:
+            self.prefixes[key] = self.run_period(self.prefix(key[:-1])[1], len(key) - 1, key[-1])
+        return self.prefixes[key]
+
+    def run_period(self, start: Plant, j: int, on: float) -> tuple[float, Plant]:
+        """:meth:`run` of period j alone, without the terminal cost."""
+        p = start.clone()
+        act = self.acts[j]
+        rep = p.run_periods([PwmCommand(act, on if act is not Actuator.NONE else 0.0, self.period,
+                                        self.references[j])]).periods[0]
+        self.evals += 1
+        return float(rep.tracking_error ** 2), p
 
     def prefix_at(self, j: int, plan: list[float]) -> Plant:
-        key = tuple(plan[:j])
-        if key not in self.prefixes:
-            self.prefixes[key] = self.run(self.prefix_at(j - 1, plan), j - 1, [plan[j - 1]])[1]
-        return self.prefixes[key]
+        return self.prefix(tuple(plan[:j]))[1]
+
+    def chain_cost(self, first: int, plan: list[float], stop: int | None = None) -> float:
+        """Cost of periods first..stop - 1 of ``plan`` from the cached prefixes; to the horizon's
+        end (and the terminal cost) where ``stop`` is None."""
+        total = 0.0
+        for i in range(first, self.n if stop is None else stop):
+            total += self.prefix(tuple(plan[:i + 1]))[0]
+        if stop is None and self.acts[-1] is not Actuator.NONE:
+            total += self.tail(self.prefix_at(self.n, plan))
+        return total
 
     def start_plan(self, warm: list[float] | None) -> list[float]:
         """The warm plan, else the threshold rule period by period, within the limits."""
@@ -285,12 +319,10 @@ class _HorizonSearch:
         if self.acts[0] is Actuator.NONE:
             branches.append(self.descend(plan, 0))
         else:
-            pulses = self.interior(0, self.model, plan[1:], plan[0])
+            pulses, skip = self.interior(0, self.model, plan[1:], plan[0], extra=(0.0,) if self.n == 1 else ())
+            if self.n == 1:
+                return min([(skip[0], [0.0]), *((c, [u]) for c, u in pulses)])
             for u0 in [0.0] + ([min(pulses)[1]] if pulses else []):
-                trial = [u0, *plan[1:]]
-                if self.n > 1:
-                    rest_cost, trial = self.descend(trial, 1)
-                    branches.append((self.run(self.model, 0, [u0])[0] + rest_cost, trial))
-                else:
-                    branches.append((self.run(self.model, 0, trial)[0], trial))
+                rest_cost, trial = self.descend([u0, *plan[1:]], 1)
+                branches.append((self.prefix((u0,))[0] + rest_cost, trial))
         return min(branches)

@@ -24,6 +24,8 @@ import math
 from dataclasses import dataclass
 from typing import overload
 
+import numpy as np
+
 from .modes import FloatArray
 from .params import Parameters
 
@@ -63,6 +65,16 @@ class RoadLoad:
         """Load torque [N*m] on the output shaft turning at ``output_speed`` [rad/s]."""
         return self.wheel_radius * self.force(self.wheel_radius * output_speed)
 
+    def torques(self, output_speeds: FloatArray) -> FloatArray:
+        """:meth:`torque` for an array of output speeds [rad/s] (the same operations, so the same values)."""
+        angle = math.atan(self.grade_percent / 100.0)
+        weight = self.mass * GRAVITY
+        speed = self.wheel_radius * output_speeds
+        rolling = self.rolling_resistance * weight * math.cos(angle) * np.clip(speed / ROLLING_RAMP_SPEED, -1.0, 1.0)
+        drag = 0.5 * self.air_density * self.drag_area * speed * np.abs(speed)
+        out: FloatArray = self.wheel_radius * (rolling + drag + weight * math.sin(angle))
+        return out
+
     def speed(self, output_speed: float) -> float:
         """Road speed [m/s] of an output speed [rad/s]."""
         return self.wheel_radius * output_speed
@@ -73,6 +85,14 @@ def load_torque(p: Parameters, output_speed: float) -> float:
     if not p.road_load_active:
         return p.load_torque
     return p.load_torque + RoadLoad.from_params(p).torque(output_speed)
+
+
+def load_torques(p: Parameters, output_speeds: FloatArray) -> FloatArray:
+    """:func:`load_torque` for an array of output speeds [rad/s]."""
+    if not p.road_load_active:
+        return np.full(output_speeds.shape, p.load_torque)
+    out: FloatArray = p.load_torque + RoadLoad.from_params(p).torques(output_speeds)
+    return out
 
 
 @overload
