@@ -86,6 +86,12 @@ def predict_periods(tables: Mapping[Mode, ModeTables], start: FloatArray, actuat
     for mode, mask in ((Mode.HELD, rest & (delta > tol)), (Mode.RELEASED, rest & (delta < -tol)),
                        (Mode.FREE, rest & free)):
         idx = np.flatnonzero(mask)
+        if idx.size == m:  # the common case: every candidate's rest in one mode
+            _snap(mode, end)
+            e, end, ok = _event_piece(tables, mode, end, t_off, reference)
+            error_sq += e
+            exact &= ok
+            break
         if idx.size:
             z_off = z_sw[idx]
             _snap(mode, z_off)  # FREE: delta = 0 exactly, as the plant settles it

@@ -319,10 +319,16 @@ class _HorizonSearch:
         if self.acts[0] is Actuator.NONE:
             branches.append(self.descend(plan, 0))
         else:
-            pulses, skip = self.interior(0, self.model, plan[1:], plan[0], extra=(0.0,) if self.n == 1 else ())
+            pulses, (skip,) = self.interior(0, self.model, plan[1:], plan[0], extra=(0.0,))
             if self.n == 1:
-                return min([(skip[0], [0.0]), *((c, [u]) for c, u in pulses)])
-            for u0 in [0.0] + ([min(pulses)[1]] if pulses else []):
+                return min([(skip, [0.0]), *((c, [u]) for c, u in pulses)])
+            # The branch that looks better with the rest of the plan held goes first. The other
+            # is not searched where its first period alone costs more than that branch in all
+            # (no period costs less than 0): it could not win, so the answer is the same.
+            for _, u0 in sorted([(skip, 0.0), *pulses[:1]]):
+                head = self.prefix((u0,))[0]
+                if branches and head > min(branches)[0]:
+                    continue
                 rest_cost, trial = self.descend([u0, *plan[1:]], 1)
-                branches.append((self.prefix((u0,))[0] + rest_cost, trial))
+                branches.append((head + rest_cost, trial))
         return min(branches)
