@@ -7,9 +7,11 @@ share of the period it decided (p50, p99, max); the demo's summary gives
 each phase's RMS tracking error. Targets (issue 12, on the machine of
 docs/benchmarks.md): in real time, predictive's p99 at most 25 % of its
 period at the 10 ms minimum, threshold's and optimal's at most 5 %; the
-real-time launch RMS error within 25 % of lockstep's.
+real-time RMS error of the scenario's judged phase (the steps' launch, or
+the whole drive cycle) within 25 % of lockstep's.
 
-    python tests/bench/bench_solve.py [--duration 12] [--strategies threshold,optimal,predictive]
+    python tests/bench/bench_solve.py [--scenario steps|drive-cycle] [--duration S]
+                                      [--strategies threshold,optimal,predictive]
 """
 
 from __future__ import annotations
@@ -29,29 +31,31 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from calibrate import calibration, describe
 
 SHARE_TARGET = {"threshold": 0.05, "optimal": 0.05, "predictive": 0.25}
-RMS_TOLERANCE = 0.25  # real-time launch RMS within this fraction of lockstep's
+RMS_TOLERANCE = 0.25  # real-time RMS of the judged phase within this fraction of lockstep's
+JUDGED = {"steps": "launch", "drive-cycle": "drive cycle"}  # the phase each scenario is judged on
 
 
-def run_demo(strategy: str, clock: str, duration: float, tmp: Path) -> dict[str, Any]:
+def run_demo(strategy: str, clock: str, duration: float | None, tmp: Path, scenario: str = "steps") -> dict[str, Any]:
     logs = tmp / f"{strategy}_{clock}"
-    cmd = [sys.executable, "-m", "cvt_sim.demo", "--strategy", strategy, "--clock", clock, "--duration",
-           str(duration), "--json", "--no-record", "--log-dir", str(logs)]
+    length = [] if duration is None else ["--duration", str(duration)]
+    cmd = [sys.executable, "-m", "cvt_sim.demo", "--scenario", scenario, "--strategy", strategy, "--clock", clock,
+           *length, "--json", "--no-record", "--log-dir", str(logs)]
     env = dict(os.environ)
     env.pop("ROS_DOMAIN_ID", None)  # a domain of its own, as the demo picks
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60 * duration + 300, env=env)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60 * (duration or 60.0) + 300, env=env)
     if not r.stdout.strip():
         raise SystemExit(f"{strategy} {clock}: demo failed ({r.returncode}): {r.stderr[-2000:]}")
     summary = dict(json.loads(r.stdout.strip().splitlines()[-1]))
     log = (logs / "controller.log").read_text(errors="replace")
     m = re.search(r"solve time per period: p50 ([\d.]+), p99 ([\d.]+), max ([\d.]+)", log)
     periods = re.search(r"adaptive period \[([\d.e-]+), ([\d.e-]+)\]|period ([\d.e-]+) s", log)
-    launch = next((p for p in summary["phases"] if p["phase"] == "launch"), {})
+    judged = next((p for p in summary["phases"] if p["phase"] == JUDGED[scenario]), {})
     return {"strategy": strategy, "clock": clock, "exit_codes": summary["exit_codes"],
             "share_p50": float(m.group(1)) if m else None, "share_p99": float(m.group(2)) if m else None,
             "share_max": float(m.group(3)) if m else None, "periods": summary["cycles"],
             "period_setting": periods.group(0) if periods else None,
-            "mean_period_s": duration / max(summary["cycles"], 1),
-            "launch_rms": launch.get("rms_torque_error"),
+            "mean_period_s": summary["duration"] / max(summary["cycles"], 1),
+            "judged_phase": JUDGED[scenario], "judged_rms": judged.get("rms_torque_error"),
             "rms": {p["phase"]: p.get("rms_torque_error") for p in summary["phases"]},
             "late_commands": summary["timing"].get("late_commands"),
             "overruns": summary["timing"].get("overruns")}
@@ -59,38 +63,42 @@ def run_demo(strategy: str, clock: str, duration: float, tmp: Path) -> dict[str,
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    ap.add_argument("--duration", type=float, default=12.0, help="simulated seconds per run")
+    ap.add_argument("--scenario", choices=sorted(JUDGED), default="steps", help="the demo's scenario")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="simulated seconds per run (default the demo's: 12, the drive cycle 45)")
     ap.add_argument("--strategies", default="threshold,optimal,predictive")
     args = ap.parse_args()
     cal = calibration()
     print(describe(cal), flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="cvt_bench_solve_"))
     rows = []
+    length = "the demo's length" if args.duration is None else f"{args.duration:g} s"
     for strategy in args.strategies.split(","):
         for clock in ("realtime", "lockstep"):
-            print(f"{strategy}, {clock}: {args.duration:g} s ...", flush=True)
-            rows.append(run_demo(strategy, clock, args.duration, tmp))
+            print(f"{strategy}, {clock}: {args.scenario}, {length} ...", flush=True)
+            rows.append(run_demo(strategy, clock, args.duration, tmp, args.scenario))
     print(f"{'strategy':>11} {'clock':>9} {'solve/period p50':>17} {'p99':>7} {'max':>7} {'periods':>8} "
-          f"{'mean period':>12} {'launch RMS':>11} {'late cmds':>10}")
+          f"{'mean period':>12} {JUDGED[args.scenario] + ' RMS':>16} {'late cmds':>10}")
     for r in rows:
         share = ("{:17.3f} {:7.3f} {:7.3f}".format(r["share_p50"], r["share_p99"], r["share_max"])
                  if r["share_p50"] is not None else f"{'n/a':>17} {'':>7} {'':>7}")
         print(f"{r['strategy']:>11} {r['clock']:>9} {share} {r['periods']:8d} {r['mean_period_s'] * 1e3:10.1f} ms "
-              f"{r['launch_rms'] or float('nan'):11.1f} {r['late_commands']!s:>10}")
+              f"{r['judged_rms'] or float('nan'):16.1f} {r['late_commands']!s:>10}")
     targets = {}
     for strategy in args.strategies.split(","):
         rt = next(r for r in rows if r["strategy"] == strategy and r["clock"] == "realtime")
         ls = next(r for r in rows if r["strategy"] == strategy and r["clock"] == "lockstep")
         targets[f"{strategy}_share_p99"] = rt["share_p99"] is not None and rt["share_p99"] <= SHARE_TARGET[strategy]
-        targets[f"{strategy}_launch_rms_rt_vs_lockstep"] = (
-            rt["launch_rms"] is not None and ls["launch_rms"] is not None
-            and rt["launch_rms"] <= (1.0 + RMS_TOLERANCE) * ls["launch_rms"])
-        ratio = (rt["launch_rms"] / ls["launch_rms"]) if rt["launch_rms"] and ls["launch_rms"] else float("nan")
+        targets[f"{strategy}_rms_rt_vs_lockstep"] = (
+            rt["judged_rms"] is not None and ls["judged_rms"] is not None
+            and rt["judged_rms"] <= (1.0 + RMS_TOLERANCE) * ls["judged_rms"])
+        ratio = (rt["judged_rms"] / ls["judged_rms"]) if rt["judged_rms"] and ls["judged_rms"] else float("nan")
         print(f"{strategy}: real-time solve p99 {rt['share_p99']} of the period (target <= "
-              f"{SHARE_TARGET[strategy]:g}); launch RMS real time / lockstep {ratio:.2f} (target <= "
-              f"{1 + RMS_TOLERANCE:g})")
+              f"{SHARE_TARGET[strategy]:g}); {JUDGED[args.scenario]} RMS real time / lockstep {ratio:.2f} "
+              f"(target <= {1 + RMS_TOLERANCE:g})")
     ok = all(all(c == 0 for c in r["exit_codes"].values()) for r in rows)
-    print(json.dumps({"calibration": cal, "rows": rows, "targets": targets, "exit_codes_ok": ok}))
+    print(json.dumps({"calibration": cal, "scenario": args.scenario, "rows": rows, "targets": targets,
+                      "exit_codes_ok": ok}))
     return 0 if ok else 1
 
 

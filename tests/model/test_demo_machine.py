@@ -81,3 +81,27 @@ def test_the_papers_machine_drains_its_flywheel_in_the_launch() -> None:
 @pytest.mark.parametrize("machine", sorted(MACHINES))
 def test_every_demo_machine_is_a_valid_parameter_set(machine: str) -> None:
     Parameters().replace(**MACHINES[machine].overrides)
+
+
+def test_the_drive_cycle_scenario_takes_its_trace_length_and_its_own_machine(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from cvt_sim.demo import DRIVE_DURATION, parse_args
+
+    steps, drive = parse_args([]), parse_args(["--scenario", "drive-cycle"])
+    assert (steps.scenario, steps.duration, steps.machine) == ("steps", 12.0, "light-damping")
+    assert (drive.duration, drive.machine) == (DRIVE_DURATION, "drive-cycle")
+    assert parse_args(["--scenario", "drive-cycle", "--duration", "5"]).duration == 5.0
+    with pytest.raises(SystemExit) as exc:
+        parse_args(["--scenario", "drive-cycle", "--machine", "paper"])
+    assert exc.value.code == 2
+    assert "--machine = 'paper' applies to --scenario steps only" in capsys.readouterr().err
+
+
+def test_the_drive_cycle_trace_is_as_long_as_the_demo_says() -> None:
+    from pathlib import Path
+
+    from cvt_sim.demo import DRIVE_DURATION, DRIVE_TRACE
+    from cvt_sim.model.drivecycle import load_speed_trace
+
+    trace = Path(__file__).resolve().parents[2] / "src" / "cvt_sim" / DRIVE_TRACE
+    assert load_speed_trace(trace).duration == DRIVE_DURATION

@@ -63,3 +63,25 @@ def test_lockstep_demo_is_the_same_on_one_core_beside_a_cpu_hog(tmp_path: Path) 
     assert all(p["periods"] > 0 for p in free["phases"])
     # The figures of every phase, to the last bit: the run is the same.
     assert free["phases"] == starved["phases"]
+
+
+def test_the_drive_cycle_demo_runs_its_own_machine_on_the_speed_trace(tmp_path: Path) -> None:
+    # Lockstep, so that the figures do not depend on the machine; 8 s: standing still for 2 s, then
+    # the first hill's pull-away, where the car's demand moves every period.
+    cmd = [sys.executable, "-m", "cvt_sim.demo", "--scenario", "drive-cycle", "--clock", "lockstep",
+           "--strategy", "threshold", "--duration", "8", "--json", "--no-record", "--log-dir", str(tmp_path / "logs")]
+    env = dict(os.environ)
+    env.pop("ROS_DOMAIN_ID", None)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert (s["scenario"], s["machine"]) == ("drive-cycle", "drive-cycle")
+    assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
+    (phase,) = s["phases"]
+    assert phase["phase"] == "drive cycle" and phase["periods"] > 100
+    # The car's demand, not the steps' setpoints: it pulls away with a few hundred N*m at most,
+    # and the controller aimed at it (the plant drove the car forward).
+    assert 0.0 < phase["setpoint"] < 600.0
+    assert phase["work_into_vehicle_J"] > 0.0
+    # The road's machine: no constant load (the steps' 100 N*m), the flywheel still charged.
+    assert s["timing"]["flywheel_state_of_charge_end"] > 0.5

@@ -1,11 +1,14 @@
 """The default closed-loop run: plant, controller and setpoint as separate processes.
 
-Scenario (times as fractions of ``--duration``): a launch from rest at
-+600 N*m against a 100 N*m load (0-40 %), a hold at the load torque, so at
-constant speed (40-65 %), then regenerative braking at -400 N*m. A monitor
-node here collects the plant's period reports and samples and prints, per
-phase, the tracking error, the energy moved, the efficiency and the timing.
-Stops on its own or on Ctrl-C, and always stops the nodes.
+Scenario ``steps`` (the default; times as fractions of ``--duration``): a
+launch from rest at +600 N*m against a 100 N*m load (0-40 %), a hold at the
+load torque, so at constant speed (40-65 %), then regenerative braking at
+-400 N*m. Scenario ``drive-cycle``: the paper's car on the road
+(config/drive_cycle.yaml) following the urban speed trace
+(scenarios/urban_short.csv, 45 s), the torque it demands as the setpoint. A
+monitor node here collects the plant's period reports and samples and
+prints, per phase, the tracking error, the energy moved, the efficiency and
+the timing. Stops on its own or on Ctrl-C, and always stops the nodes.
 """
 
 from __future__ import annotations
@@ -28,6 +31,12 @@ from .procs import STOP_BOUND, node_command, start, stop
 
 PHASES = (("launch", 0.0, 0.40, 600.0), ("hold", 0.40, 0.65, 100.0), ("regenerative braking", 0.65, 1.0, -400.0))
 DEMO_LOAD = 100.0
+SCENARIOS = ("steps", "drive-cycle")
+# The drive cycle: a speed trace and the machine that follows it, files of the package's share directory.
+DRIVE_TRACE = "scenarios/urban_short.csv"
+DRIVE_CONFIG = "config/drive_cycle.yaml"
+DRIVE_DURATION = 45.0  # [s], the trace's length
+DRIVE_PHASE = "drive cycle"
 TRACKING_SHARE = 0.10  # a phase tracks within 10 % RMS of |setpoint| ...
 RIPPLE_MARGIN = 1.5    # ... or within 1.5 times the ripple floor where that is higher (see ripple_floor)
 POLL_INTERVAL = 0.01   # the monitor takes what its readers hold this often [s]
@@ -51,6 +60,9 @@ MACHINES = {
                          "(about b*omega1*omega3), so the launch drains the flywheel within seconds and the later "
                          "phases get little torque"),
 }
+# The drive-cycle scenario's machine (its parameters come from DRIVE_CONFIG, not overrides).
+DRIVE_MACHINE = Machine({}, f"the paper's car on the road (rolling resistance and drag) with the light-damping "
+                            f"spring ({DRIVE_CONFIG})")
 
 
 @dataclass
@@ -95,17 +107,28 @@ def shortest_period(period_mode: str) -> float:
     return float(Parameters().pwm_period if period_mode == "fixed" else AdaptivePeriod().min_period)
 
 
+def scenario_phases(data: Collected, duration: float, scenario: str) -> list[tuple[str, list[Any], float]]:
+    """(name, period reports, setpoint [N*m]) of each phase. Steps: a period belongs to the phase
+    whose setpoint its command aimed at. The drive cycle is one phase; its setpoint is the RMS of
+    the periods' references, weighted by their lengths."""
+    if scenario == "drive-cycle":
+        reps = [c for c in data.cycles if c.period_start < duration]
+        seconds = sum(c.period for c in reps)
+        rms = math.sqrt(sum(c.torque_reference ** 2 * c.period for c in reps) / seconds) if seconds > 0 else 0.0
+        return [(DRIVE_PHASE, reps, rms)]
+    return [(name, [c for c in data.cycles if c.torque_reference == ref and c.period_start < duration], ref)
+            for name, _a, _b, ref in PHASES]
+
+
 def summarize(data: Collected, duration: float, realtime: bool = True, spring_rate: float | None = None,
-              period_mode: str = "adaptive") -> dict[str, Any]:
+              period_mode: str = "adaptive", scenario: str = "steps") -> dict[str, Any]:
     from .bag.analyze import phase_figures
     from .model.params import Parameters
 
     k = Parameters().spring_rate if spring_rate is None else spring_rate
     shortest = shortest_period(period_mode)
     phases = []
-    for name, _a, _b, ref in PHASES:
-        # A period belongs to the phase whose setpoint its command aimed at.
-        reps = [c for c in data.cycles if c.torque_reference == ref and c.period_start < duration]
+    for name, reps, ref in scenario_phases(data, duration, scenario):
         if not reps:
             phases.append({"phase": name, "periods": 0})
             continue
@@ -148,7 +171,9 @@ def print_summary(s: dict[str, Any]) -> None:
     print(f"cvt_sim demo: {s['duration']:.1f} s, {s['cycles']} periods, {s.get('strategy')} strategy, "
           f"{s.get('period_mode')} period")
     if "machine" in s:
-        print(f"machine: {s['machine']}: {MACHINES[s['machine']].about}")
+        print(f"machine: {s['machine']}: {MACHINES.get(s['machine'], DRIVE_MACHINE).about}")
+    if s.get("scenario") == "drive-cycle":
+        print(f"scenario: the drive cycle ({DRIVE_TRACE}); its setpoint below is the RMS of the torque demanded")
     print(f"{'phase':>22} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'floor':>7} {'bound':>7} "
           f"{'tracks':>6} {'vehicle J':>11} {'flywheel dJ':>12} {'damper J':>11} {'eff.':>8}")
     for p in s["phases"]:
@@ -188,7 +213,11 @@ def print_summary(s: dict[str, Any]) -> None:
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="demo", description=(__doc__ or "").splitlines()[0])
-    ap.add_argument("--duration", type=float, default=12.0, help="simulated seconds (default 12)")
+    ap.add_argument("--scenario", choices=SCENARIOS, default="steps",
+                    help="steps (default): launch, hold, regenerative braking; drive-cycle: the car on the road "
+                         f"following {DRIVE_TRACE} (its own machine, {DRIVE_CONFIG})")
+    ap.add_argument("--duration", type=float, default=None,
+                    help=f"simulated seconds (default 12; the drive cycle: {DRIVE_DURATION:g}, its trace)")
     ap.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     from .model.strategy import Strategy
 
@@ -210,6 +239,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--live-view", type=int, metavar="PORT",
                     help="also serve the run to Foxglove on ws://127.0.0.1:PORT (the live_view node)")
     args = ap.parse_args(argv)
+    drive = args.scenario == "drive-cycle"
+    if args.duration is None:
+        args.duration = DRIVE_DURATION if drive else 12.0
+    if drive and args.machine != "light-damping":
+        ap.error(f"--machine = {args.machine!r} applies to --scenario steps only: the drive cycle runs its own "
+                 f"machine ({DRIVE_CONFIG})")
+    if drive:
+        args.machine = "drive-cycle"
     if not (math.isfinite(args.duration) and 0 < args.duration <= 3600):
         ap.error(f"--duration = {args.duration!r} is out of range: allowed (0, 3600] s")
     if args.live_view is not None and not 1 <= args.live_view <= 65535:
@@ -217,18 +254,33 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+def share_file(relative: str) -> str:
+    """A file of the installed package's share directory (config/, scenarios/)."""
+    from ament_index_python.packages import get_package_share_directory
+
+    return str(Path(get_package_share_directory("cvt_sim")) / relative)
+
+
 def node_commands(args: argparse.Namespace, bag: Path, readers: int) -> dict[str, list[str]]:
     sim = ["-p", "use_sim_time:=true"] if args.clock == "lockstep" else []
     # Plant and controller share the model: the controller predicts with it.
-    model = [a for name, v in MACHINES[args.machine].overrides.items() for a in ("-p", f"{name}:={v!r}")]
-    times = [a * args.duration for _, a, _, _ in PHASES]
-    values = [v for _, _, _, v in PHASES]
-    fmt = lambda xs: "[" + ",".join(f"{x:.6f}" for x in xs) + "]"
+    if args.scenario == "drive-cycle":
+        model = ["--params-file", share_file(DRIVE_CONFIG)]
+        load: list[str] = []  # the road's, from the file
+        profile = ["-p", "profile:=drive_cycle", "-p", f"file:={share_file(DRIVE_TRACE)}", *model]
+    else:
+        model = [a for name, v in MACHINES[args.machine].overrides.items() for a in ("-p", f"{name}:={v!r}")]
+        load = ["-p", f"load_torque:={DEMO_LOAD}"]
+        times = [a * args.duration for _, a, _, _ in PHASES]
+        values = [v for _, _, _, v in PHASES]
+        fmt = lambda xs: "[" + ",".join(f"{x:.6f}" for x in xs) + "]"
+        profile = ["-p", "profile:=steps", "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}",
+                   "-p", "value:=600.0"]
     return {
         "recorder": [*node_command("recorder"), "--ros-args", "-p", f"bag_directory:={bag.parent}",
                      "-p", f"name:={bag.name}"],
         "plant": [*node_command("plant"), "--ros-args", *model, "-p", f"clock_mode:={args.clock}",
-                  "-p", f"publish_rate_hz:={args.rate}", "-p", f"load_torque:={DEMO_LOAD}",
+                  "-p", f"publish_rate_hz:={args.rate}", *load,
                   # Time 0 once controller, this monitor (and the recorder) read the state, and
                   # in lockstep controller and setpoint node /clock: nothing is missed.
                   "-p", f"lockstep_min_subscribers:={readers}", "-p", f"realtime_min_subscribers:={readers}",
@@ -236,9 +288,7 @@ def node_commands(args: argparse.Namespace, bag: Path, readers: int) -> dict[str
         # Adaptive periods: at speed the spring unwinds k*omega3 per second between pulses.
         "controller": [*node_command("controller"), "--ros-args", *model, "-p", f"strategy:={args.strategy}",
                        "-p", f"period_mode:={args.period_mode}", "-p", "wait_for_setpoint:=true", *sim],
-        "setpoint": [*node_command("setpoint"), "--ros-args", "-p", "profile:=steps",
-                     "-p", f"times:={fmt(times)}", "-p", f"values:={fmt(values)}", "-p", "value:=600.0",
-                     *sim],
+        "setpoint": [*node_command("setpoint"), "--ros-args", *profile, *sim],
         "live_view": [*node_command("live_view"), "--ros-args", "-p", f"port:={args.live_view}"],
     }
 
@@ -386,9 +436,10 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
                 codes["recorder"] = stop([recorder], STOP_BOUND["recorder"])[0]
     mon.data.last_state = mon.last_state()
     summary = summarize(mon.data, args.duration, realtime=args.clock == "realtime",
-                        spring_rate=MACHINES[args.machine].overrides.get("spring_rate"),
-                        period_mode=args.period_mode)
+                        spring_rate=MACHINES.get(args.machine, DRIVE_MACHINE).overrides.get("spring_rate"),
+                        period_mode=args.period_mode, scenario=args.scenario)
     summary.update(clock=args.clock, strategy=args.strategy, machine=args.machine, period_mode=args.period_mode,
+                   scenario=args.scenario,
                    exit_codes=codes,
                    interrupted=stop_requested.is_set(), logs=str(logs))
     if recorder is not None:
