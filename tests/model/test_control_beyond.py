@@ -238,3 +238,35 @@ def test_period_floor_keeps_adaptive_periods_above_the_solve_time() -> None:
     assert ctrl.choose_period(plant, 600.0, 0.05) == pytest.approx(0.024)  # whole steps, above the floor
     ctrl.period_floor = 1.0
     assert ctrl.choose_period(plant, 600.0, 0.05) == pytest.approx(0.05)  # never past max_pwm_period
+
+
+@pytest.mark.parametrize("fit", [True, False])
+def test_fit_horizon_drops_one_period_where_the_guard_holds_most_periods_up(fit: bool) -> None:
+    from cvt_sim.model.strategy import FIT_SHARE, FIT_WINDOW, PwmController
+
+    plant = Plant(Parameters().replace(**ROAD, initial_output_speed=10.0))
+    ctrl = PwmController(ControllerSettings(strategy=Strategy.PREDICTIVE,
+                                            predictive=PredictiveSettings(horizon=3, fit_horizon=fit)))
+    for _ in range(FIT_WINDOW):  # simulated time: no floor, nothing counted
+        ctrl.choose_period(plant, 600.0, 0.05)
+    assert not ctrl.fit_horizon() and ctrl.horizon == 3
+    # A floor the rule's choice (10 ms at this speed) stays above in just FIT_SHARE of the window: kept.
+    held = int(FIT_SHARE * FIT_WINDOW)
+    for i in range(FIT_WINDOW):
+        ctrl.period_floor = 0.005 if i < FIT_WINDOW - held else 0.03
+        ctrl.choose_period(plant, 600.0, 0.05)
+    assert not ctrl.fit_horizon() and ctrl.horizon == 3
+    # Held up one decision more than that: one period shorter (where fit_horizon is on), then a fresh count.
+    ctrl.period_floor = 0.03
+    ctrl.choose_period(plant, 600.0, 0.05)
+    assert ctrl.fit_horizon() is fit and ctrl.horizon == (2 if fit else 3)
+    assert not ctrl.fit_horizon()
+    for _ in range(FIT_WINDOW):
+        ctrl.choose_period(plant, 600.0, 0.05)
+    assert ctrl.fit_horizon() is fit and ctrl.horizon == (1 if fit else 3)
+    for _ in range(FIT_WINDOW):
+        ctrl.choose_period(plant, 600.0, 0.05)
+    assert not ctrl.fit_horizon() and ctrl.horizon == (1 if fit else 3)  # never below one period
+    cmd = ctrl.decide(plant.clone(), lambda tau: 600.0, 0.05)
+    assert ctrl.plan is not None and len(ctrl.plan.on_times) == ctrl.horizon
+    assert cmd.period == pytest.approx(0.03) and cmd.actuator is Actuator.CLUTCH

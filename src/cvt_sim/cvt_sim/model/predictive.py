@@ -55,6 +55,9 @@ PREDICTIVE_FIELDS: tuple[FieldSpec, ...] = (
               kind=int, default=20, read_only=True),
     FieldSpec("terminal_periods", "periods", "predictive: periods under the threshold rule after the horizon that "
               "the cost also counts (0: none)", low=0, high=4, kind=int, default=0, read_only=True),
+    FieldSpec("fit_horizon", "", "predictive: lower the horizon by one (to 1 at least) where the solves' guard "
+              "held the period above the adaptive rule's choice in most of the last 50 decisions (real time)",
+              kind=bool, default=True, read_only=True),
 )
 GRID = 24  # cells of an on-time search's first grid
 GUESS_CELLS = 64  # half-width of the grid around the plan's on-time, in xatol (it moves little per period)
@@ -69,6 +72,7 @@ class PredictiveSettings:
     xatol: float = 1e-7       # on-time resolution of the search [s] (0.2 N*m of winding at 2000 rad/s)
     max_evaluations: int = 20  # refining grids per on-time search, at most
     terminal_periods: int = 0  # threshold-rule periods after the horizon in the cost (see tail)
+    fit_horizon: bool = True   # a shorter horizon where the solve guard holds the period up (PwmController)
 
     def __post_init__(self) -> None:
         for spec in PREDICTIVE_FIELDS:

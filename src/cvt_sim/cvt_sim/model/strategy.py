@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import enum
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -107,6 +108,12 @@ def _constant(value: float) -> Reference:
     return lambda tau: value
 
 
+# fit_horizon: the decisions over which the guard's hold on the period is counted, and the share
+# of them it must have held the period above the adaptive rule's choice for the horizon to drop.
+FIT_WINDOW = 50
+FIT_SHARE = 0.5
+
+
 def mean_reference(reference: Reference, a: float, b: float) -> float:
     """Simpson's mean of the reference over [a, b] [N*m]."""
     return (reference(a) + 4.0 * reference(0.5 * (a + b)) + reference(b)) / 6.0
@@ -125,6 +132,26 @@ class PwmController:
         # The shortest adaptive period allowed [s], on top of min_pwm_period. A real-time
         # caller raises it to what its solves take; simulated time needs none.
         self.period_floor = 0.0
+        # predictive: the horizon in use (fit_horizon may lower it), and whether the floor
+        # held each of the last decisions' periods above the adaptive rule's choice.
+        self.horizon = self.settings.predictive.horizon
+        self.held: deque[bool] = deque(maxlen=FIT_WINDOW)
+
+    def fit_horizon(self) -> bool:
+        """Lower the predictive horizon by one where the period floor held the period above the
+        adaptive rule's choice in more than FIT_SHARE of the last FIT_WINDOW decisions: a shorter
+        horizon solves in a fraction of the time, so the periods the rule wants come back. True
+        when it did (the caller's solve times then change). It is not raised again: the machine
+        that could not hold it is the same."""
+        s = self.settings
+        if not (s.capabilities.multi_period and s.predictive.fit_horizon) or self.horizon <= 1:
+            return False
+        if len(self.held) < FIT_WINDOW or sum(self.held) <= FIT_SHARE * FIT_WINDOW:
+            return False
+        self.horizon -= 1
+        self.held.clear()
+        self.plan = None
+        return True
 
     def reset(self) -> None:
         self.plan = None
@@ -142,8 +169,11 @@ class PwmController:
         s = self.settings
         if not s.adapts:
             return fixed_period
-        return s.adaptive.period(float(model.state[W3]), reference, model.params.spring_rate,
-                                 floor=self.period_floor)
+        w3, k = float(model.state[W3]), model.params.spring_rate
+        period = s.adaptive.period(w3, reference, k, floor=self.period_floor)
+        if self.period_floor > 0.0:
+            self.held.append(period > s.adaptive.period(w3, reference, k))
+        return period
 
     def decide(self, model: Plant, reference: Reference, fixed_period: float) -> PwmCommand:
         """The command for the period starting where ``model`` stands."""
@@ -196,9 +226,9 @@ def _optimal(ctrl: PwmController, model: Plant, reference: Reference, period: fl
 
 def _predictive(ctrl: PwmController, model: Plant, reference: Reference, period: float) -> PwmCommand:
     s = ctrl.settings
-    refs = [mean_reference(reference, j * period, (j + 1) * period) for j in range(s.predictive.horizon)]
+    refs = [mean_reference(reference, j * period, (j + 1) * period) for j in range(ctrl.horizon)]
     warm = None
-    if ctrl.plan is not None and ctrl.plan.period == period and len(ctrl.plan.on_times) > 1:
+    if ctrl.plan is not None and ctrl.plan.period == period and len(ctrl.plan.on_times) == len(refs) > 1:
         warm = [*ctrl.plan.on_times[1:], ctrl.plan.on_times[-1]]
         warm = [w if actuator_for(r) is not Actuator.NONE else 0.0 for w, r in zip(warm, refs, strict=True)]
     ctrl.plan = solve_horizon(model, refs, period, limits=s.limits, settings=s.predictive, warm=warm)

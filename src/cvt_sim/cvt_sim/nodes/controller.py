@@ -56,7 +56,7 @@ from ..model import Plant, PwmCommand
 from ..model.params import FIELDS, FieldSpec
 from ..model.predictive import PREDICTIVE_FIELDS
 from ..model.preview import Preview
-from ..model.strategy import CONTROLLER_FIELDS, ControllerSettings, PwmController, Reference, Strategy
+from ..model.strategy import CONTROLLER_FIELDS, FIT_WINDOW, ControllerSettings, PwmController, Reference, Strategy
 from ..model.switching import LIMIT_FIELDS, PERIOD_FIELDS
 from ..wire.convert import StateSample, Wire, stamp_ns, state_sample
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, ros_time, run_node, take_queued
@@ -174,7 +174,7 @@ class ControllerNode(CvtNode):
         self.reported_solves = self.solves
         shares = self.solve_shares[-new:] if new else []
         figures = {"solve_share_max": max(shares) if shares else 0.0}
-        shown = {"strategy": self.ctrl.settings.strategy.value, "solves_last_second": new,
+        shown = {"strategy": self.ctrl.settings.strategy.value, "horizon": self.ctrl.horizon, "solves_last_second": new,
                  "solve_share_p50": float(np.median(shares)) if shares else 0.0, "period_s": self.current.period,
                  "worst_solve_ms": self.ctrl.worst_solve_time * 1e3, "solves": self.solves}
         return judge("controller", figures, shown)
@@ -393,6 +393,15 @@ class ControllerNode(CvtNode):
             since = (self.get_clock().now().nanoseconds - msg.stamp_ns) / 1e9
             self.recent_answers.append(max(self.ctrl.last_solve_time, since))
             self.ctrl.period_floor = solve_guard(self.recent_answers)
+            floor = self.ctrl.period_floor
+            if self.ctrl.fit_horizon():  # the answers to come are a shorter horizon's: a fresh guard
+                self.recent_answers.clear()
+                self.ctrl.period_floor = 0.0
+                self.get_logger().warn(
+                    f"predictive: horizon {self.ctrl.horizon + 1}'s solves held the period above the adaptive "
+                    f"rule's in most of the last {FIT_WINDOW} decisions (guard {floor * 1e3:.1f} ms): horizon "
+                    f"{self.ctrl.horizon} from now on (fit_horizon; a faster machine, or fit_horizon false, "
+                    "keeps it)")
         if not self.sim_time and self.ctrl.last_solve_time > 0.5 * left:
             self.log.warn("slow_solve", f"{s.strategy.value}: a solve took {self.ctrl.last_solve_time * 1e3:.1f} ms of "
                           f"the {left * 1e3:.1f} ms left in the period (worst so far "
@@ -453,7 +462,9 @@ class ControllerNode(CvtNode):
         self.get_logger().info(f"{self.solves} commands ({self.previewed} with a preview covering the horizon, "
                                f"{self.fallbacks} on the last setpoint message, {self.preview_waits} waited "
                                f"for a preview); "
-                               f"worst solve {self.ctrl.worst_solve_time * 1e3:.2f} ms")
+                               f"worst solve {self.ctrl.worst_solve_time * 1e3:.2f} ms"
+                               + (f"; horizon {self.ctrl.horizon} at the end"
+                                  if self.ctrl.settings.capabilities.multi_period else ""))
         if self.solve_shares:
             q = np.percentile(self.solve_shares[-SHARES_KEPT:], [50, 99, 100])
             self.get_logger().info(f"solve time per period: p50 {q[0]:.4f}, p99 {q[1]:.4f}, max {q[2]:.4f} "
