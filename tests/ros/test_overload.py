@@ -63,8 +63,12 @@ def test_overload_degrade_settles_at_a_rate_it_holds_on_the_same_grid(nodes: Nod
     last = got[-1]
     assert 0 < last.publish_rate < 100000.0 and not last.overloaded, (last.publish_rate, last.overloaded)
     stride_ns = round(1e9 / last.publish_rate)
-    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got[-20:]]
-    assert all(s % stride_ns == (stamps[0] % stride_ns) for s in stamps)  # on the degraded grid
+    # The samples published at that rate (on one core the plant may have degraded once more
+    # within the last twenty received): each on the degraded grid.
+    same = [m for m in got if m.publish_rate == last.publish_rate][-20:]
+    assert len(same) >= 10, [m.publish_rate for m in got[-30:]]
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in same]
+    assert all(s % stride_ns == (stamps[0] % stride_ns) for s in stamps), (stride_ns, stamps)
     assert stride_ns % 10_000 == 0  # a whole multiple of the 10 us grid asked for
 
 
