@@ -50,11 +50,14 @@ def run_demo(strategy: str, clock: str, duration: float | None, tmp: Path, scena
     m = re.search(r"solve time per period: p50 ([\d.]+), p99 ([\d.]+), max ([\d.]+)", log)
     periods = re.search(r"adaptive period \[([\d.e-]+), ([\d.e-]+)\]|period ([\d.e-]+) s", log)
     judged = next((p for p in summary["phases"] if p["phase"] == JUDGED[scenario]), {})
+    periods_run = sum(int(p["periods"]) for p in summary["phases"])
     return {"strategy": strategy, "clock": clock, "exit_codes": summary["exit_codes"],
             "share_p50": float(m.group(1)) if m else None, "share_p99": float(m.group(2)) if m else None,
-            "share_max": float(m.group(3)) if m else None, "periods": summary["cycles"],
+            "share_max": float(m.group(3)) if m else None,
+            # The run's own periods (the phases'): the monitor also receives some past its end.
+            "periods": periods_run,
             "period_setting": periods.group(0) if periods else None,
-            "mean_period_s": summary["duration"] / max(summary["cycles"], 1),
+            "mean_period_s": summary["duration"] / max(periods_run, 1),
             "judged_phase": JUDGED[scenario], "judged_rms": judged.get("rms_torque_error"),
             "rms": {p["phase"]: p.get("rms_torque_error") for p in summary["phases"]},
             "late_commands": summary["timing"].get("late_commands"),
