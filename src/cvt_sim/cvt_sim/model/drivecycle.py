@@ -96,5 +96,5 @@ def torque_demand(trace: SpeedTrace, params: Parameters, *, step: float = 0.01,
     road = RoadLoad.from_params(params)
     r = params.wheel_radius
     # The demand on the spring beyond any constant load the plant adds itself.
-    demand = params.output_inertia * a / r + np.array([road.torque(x / r) for x in v]) + params.load_torque
+    demand = params.output_inertia * a / r + road.torques(v / r) + params.load_torque
     return TorqueDemand(t, demand, v)

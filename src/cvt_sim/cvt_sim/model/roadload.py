@@ -53,13 +53,18 @@ class RoadLoad:
     def active(self) -> bool:
         return self.rolling_resistance > 0.0 or self.drag_area > 0.0 or self.grade_percent != 0.0
 
-    def force(self, speed: float) -> float:
-        """Resisting force F [N] at road speed ``speed`` [m/s] (> 0 opposes forward motion)."""
+    def _force(self, speed: float | FloatArray) -> FloatArray:
+        """F(v) [N] of the module text for a speed or an array of them [m/s]: the one formula."""
         angle = math.atan(self.grade_percent / 100.0)
         weight = self.mass * GRAVITY
-        rolling = self.rolling_resistance * weight * math.cos(angle) * max(-1.0, min(1.0, speed / ROLLING_RAMP_SPEED))
-        drag = 0.5 * self.air_density * self.drag_area * speed * abs(speed)
-        return rolling + drag + weight * math.sin(angle)
+        rolling = self.rolling_resistance * weight * math.cos(angle) * np.clip(speed / ROLLING_RAMP_SPEED, -1.0, 1.0)
+        drag = 0.5 * self.air_density * self.drag_area * speed * np.abs(speed)
+        out: FloatArray = rolling + drag + weight * math.sin(angle)
+        return out
+
+    def force(self, speed: float) -> float:
+        """Resisting force F [N] at road speed ``speed`` [m/s] (> 0 opposes forward motion)."""
+        return float(self._force(speed))
 
     def torque(self, output_speed: float) -> float:
         """Load torque [N*m] on the output shaft turning at ``output_speed`` [rad/s]."""
@@ -67,12 +72,7 @@ class RoadLoad:
 
     def torques(self, output_speeds: FloatArray) -> FloatArray:
         """:meth:`torque` for an array of output speeds [rad/s] (the same operations, so the same values)."""
-        angle = math.atan(self.grade_percent / 100.0)
-        weight = self.mass * GRAVITY
-        speed = self.wheel_radius * output_speeds
-        rolling = self.rolling_resistance * weight * math.cos(angle) * np.clip(speed / ROLLING_RAMP_SPEED, -1.0, 1.0)
-        drag = 0.5 * self.air_density * self.drag_area * speed * np.abs(speed)
-        out: FloatArray = self.wheel_radius * (rolling + drag + weight * math.sin(angle))
+        out: FloatArray = self.wheel_radius * self._force(self.wheel_radius * output_speeds)
         return out
 
     def speed(self, output_speed: float) -> float:
