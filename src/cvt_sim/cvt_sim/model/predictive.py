@@ -138,17 +138,23 @@ class _HorizonSearch:
         self.highs: dict[tuple[int, int], float] = {}
 
     def run(self, start: Plant, j: int, ons: list[float]) -> tuple[float, Plant]:
-        """Cost of periods j.. from ``start`` with on-times ``ons`` (for j, j+1, ...), and the end plant."""
+        """Cost of periods j.. from ``start`` with on-times ``ons`` (for j, j+1, ...), and the end plant;
+        the terminal cost counted where they reach the horizon's end."""
+        total, p = self.run_plain(start, j, ons)
+        if j + len(ons) == self.n and self.acts[-1] is not Actuator.NONE:
+            total += self.tail(p)
+        return total, p
+
+    def run_plain(self, start: Plant, j: int, ons: list[float]) -> tuple[float, Plant]:
+        """Periods j.. from ``start`` with on-times ``ons`` on the plant, one at a time: their cost
+        (no terminal cost) and the end plant."""
         acts, refs = self.acts, self.references
         p = start.clone()
         cmds = [PwmCommand(acts[j + i], on if acts[j + i] is not Actuator.NONE else 0.0, self.period, refs[j + i])
                 for i, on in enumerate(ons)]
         reps = p.run_periods(cmds).periods
         self.evals += len(cmds)
-        total = sum(r.tracking_error ** 2 for r in reps)
-        if j + len(ons) == self.n and acts[-1] is not Actuator.NONE:
-            total += self.tail(p)
-        return total, p
+        return sum(r.tracking_error ** 2 for r in reps), p
 
     def tail(self, end: Plant) -> float:
         """The terminal cost: ``terminal_periods`` more periods under the threshold rule from the
@@ -274,17 +280,8 @@ class _HorizonSearch:
     def prefix(self, key: tuple[float, ...]) -> tuple[float, Plant]:
         """(cost of the last period, plant at the end) of the plan prefix ``key``, run once per solve."""
         if key not in self.prefixes:
-            self.prefixes[key] = self.run_period(self.prefix(key[:-1])[1], len(key) - 1, key[-1])
+            self.prefixes[key] = self.run_plain(self.prefix(key[:-1])[1], len(key) - 1, [key[-1]])
         return self.prefixes[key]
-
-    def run_period(self, start: Plant, j: int, on: float) -> tuple[float, Plant]:
-        """:meth:`run` of period j alone, without the terminal cost."""
-        p = start.clone()
-        act = self.acts[j]
-        rep = p.run_periods([PwmCommand(act, on if act is not Actuator.NONE else 0.0, self.period,
-                                        self.references[j])]).periods[0]
-        self.evals += 1
-        return float(rep.tracking_error ** 2), p
 
     def prefix_at(self, j: int, plan: list[float]) -> Plant:
         return self.prefix(tuple(plan[:j]))[1]
