@@ -34,7 +34,6 @@ import argparse
 import json
 import math
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -327,12 +326,13 @@ def main() -> int:
     import rclpy
     from ament_index_python.packages import get_package_share_directory
     from calibrate import calibration, describe
+    from scratch import scratch_dir
 
     cal = calibration()
     print(describe(cal), flush=True)
     env = private_ros_env()
     share = Path(get_package_share_directory("cvt_sim"))
-    logs = Path(args.log_dir or tempfile.mkdtemp(prefix="bench_control_"))
+    logs = Path(args.log_dir) if args.log_dir else scratch_dir("bench_control_")
     logs.mkdir(parents=True, exist_ok=True)
     chosen = [s for s in scenarios(share) if not args.only or s.name in args.only.split(",")]
     strategies = [s for s in args.strategies.split(",") if s]
@@ -359,10 +359,12 @@ def main() -> int:
         if all(s in pred for s in MOVING) and "threshold" in strategies else None
     # Strict JSON: figures that do not apply (n/a) are null, not NaN.
     clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
-    print(json.dumps({"calibration": cal, "rows": clean, "moving": list(MOVING), "target_met": met, "logs": str(logs)},
+    print(json.dumps({"calibration": cal, "rows": clean, "moving": list(MOVING), "target_met": met},
                      allow_nan=False))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from scratch import finish
+
+    sys.exit(finish(main()))

@@ -27,13 +27,13 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from calibrate import calibration, describe
+from scratch import finish, scratch_dir
 
 
 def demo(duration: float, tmp: Path, name: str, *, confined: bool) -> dict[str, Any]:
@@ -74,7 +74,7 @@ def main() -> int:
     args = ap.parse_args()
     cal = calibration()
     print(describe(cal), flush=True)
-    tmp = Path(tempfile.mkdtemp(prefix="cvt_bench_headroom_"))
+    tmp = scratch_dir("cvt_bench_headroom_")
     print(f"unconfined: {args.duration:g} s ...", flush=True)
     free = figures(demo(args.duration, tmp, "free", confined=False))
     print(f"one core beside a CPU hog: {args.duration:g} s ...", flush=True)
@@ -90,9 +90,9 @@ def main() -> int:
           + " (target within 2 %)")
     print(f"targets met: {all(checks.values())} {checks}")
     print(json.dumps({"calibration": cal, "unconfined": free, "confined": starved, "rms_rel_diff": rel,
-                      "checks": checks, "targets_met": all(checks.values()), "logs": str(tmp)}))
+                      "checks": checks, "targets_met": all(checks.values())}))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(finish(main()))

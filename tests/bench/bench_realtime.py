@@ -46,7 +46,6 @@ import random
 import re
 import struct
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -343,11 +342,12 @@ def main() -> int:
 
     import rclpy
     from calibrate import calibration, describe
+    from scratch import scratch_dir
 
     cal = calibration()
     print(describe(cal), flush=True)
     env = private_ros_env()
-    logs = Path(tempfile.mkdtemp(prefix="cvt_bench_rt_"))
+    logs = scratch_dir("cvt_bench_rt_")
     rclpy.init()
     try:
         print(f"real time: {args.duration:g} s at 1 kHz, beside an rclpy timer and the publish floor ...", flush=True)
@@ -399,4 +399,6 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from scratch import finish
+
+    sys.exit(finish(main()))

@@ -29,7 +29,6 @@ import os
 import re
 import signal
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -38,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_realtime import cpu_seconds, holding_monitor, private_ros_env
 from calibrate import calibration, describe
+from scratch import finish, scratch_dir
 
 STREAMS = ("/cvt/state", "/cvt/joint_states", "/cvt/spring_torque", "/cvt/cycle")
 
@@ -155,7 +155,7 @@ def main() -> int:
     cal = calibration()
     print(describe(cal), flush=True)
     env = private_ros_env()
-    tmp = Path(tempfile.mkdtemp(prefix="cvt_bench_rec_"))
+    tmp = scratch_dir("cvt_bench_rec_")
     print(f"recording {args.duration:g} s of the 1 kHz plant, beside the bare floor loop ...", flush=True)
     r = run(args.duration, env, tmp)
     ratio = r["recorder_cpu_per_message_s"] / r["floor_cpu_per_message_s"]
@@ -175,4 +175,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(finish(main()))

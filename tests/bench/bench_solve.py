@@ -22,13 +22,13 @@ import os
 import re
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from calibrate import calibration, describe
+from scratch import finish, scratch_dir
 
 SHARE_TARGET = {"threshold": 0.05, "optimal": 0.05, "predictive": 0.25}
 RMS_TOLERANCE = 0.25  # real-time RMS of the judged phase within this fraction of lockstep's
@@ -73,7 +73,7 @@ def main() -> int:
     args = ap.parse_args()
     cal = calibration()
     print(describe(cal), flush=True)
-    tmp = Path(tempfile.mkdtemp(prefix="cvt_bench_solve_"))
+    tmp = scratch_dir("cvt_bench_solve_")
     rows = []
     length = "the demo's length" if args.duration is None else f"{args.duration:g} s"
     for strategy in args.strategies.split(","):
@@ -106,4 +106,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(finish(main()))

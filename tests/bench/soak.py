@@ -25,7 +25,6 @@ import os
 import re
 import signal
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -36,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_realtime import holding_monitor, latest_state, private_ros_env
 from calibrate import calibration, describe
+from scratch import finish, scratch_dir
 
 RSS_TARGET_MB = 20.0
 
@@ -194,7 +194,7 @@ def main() -> int:
     cal = calibration()
     print(describe(cal), flush=True)
     env = private_ros_env()
-    tmp = Path(tempfile.mkdtemp(prefix="cvt_soak_"))
+    tmp = scratch_dir("cvt_soak_")
     rclpy.init()
     try:
         lock = lockstep_soak(args.sim_hours * 3600.0, args.lockstep_rate, args.warmup, env, tmp)
@@ -222,4 +222,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(finish(main()))
