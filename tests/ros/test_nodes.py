@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import subprocess
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
 
-from cvt_sim.nodes.controller import GUARD_FACTOR, GUARD_SPARED, GUARD_WINDOW, solve_guard
+from cvt_sim.nodes.controller import GUARD_FACTOR, GUARD_SPARED, GUARD_WINDOW, answer_time, solve_guard
 from cvt_sim.wire.convert import stamp_ns
 
 
@@ -298,6 +299,27 @@ def test_the_real_time_guard_spares_the_slowest_few_answers() -> None:
     assert solve_guard([*steady, *[0.040] * GUARD_SPARED]) == pytest.approx(GUARD_FACTOR * 0.004)
     # ... a machine that is slow every few answers does.
     assert solve_guard([*steady[:-1], *[0.040] * (GUARD_SPARED + 1)]) == pytest.approx(GUARD_FACTOR * 0.040)
+
+
+def test_answer_times_do_not_take_in_an_offset_between_the_plants_clock_and_the_controllers() -> None:
+    ms = 1_000_000
+    # The plant's clock 80 ms behind this host's (another host, or a clock stepped in the run):
+    # every sample seems 80 ms old on arrival. Received 0.2 ms after its instant, answered 3 ms later.
+    lags: deque[int] = deque(maxlen=GUARD_WINDOW)
+    for k in range(10):
+        stamp = k * 10 * ms - 80 * ms
+        received = k * 10 * ms + ms // 5
+        assert answer_time(received + 3 * ms, stamp, received, lags) == pytest.approx(0.003)
+    # One published 2 ms late: its 2 ms count.
+    stamp, received = 100 * ms - 80 * ms, 100 * ms + 2 * ms + ms // 5
+    assert answer_time(received + 3 * ms, stamp, received, lags) == pytest.approx(0.005)
+    # The offset stepped by +40 ms: for at most a guard window, the step counts; then it does not.
+    times = [answer_time(k * 10 * ms + ms // 5 + 3 * ms, k * 10 * ms - 120 * ms, k * 10 * ms + ms // 5, lags)
+             for k in range(11, 11 + 2 * GUARD_WINDOW)]
+    assert times[0] == pytest.approx(0.043)
+    assert times[-1] == pytest.approx(0.003)
+    # No reception time: from the stamp.
+    assert answer_time(50 * ms, 40 * ms, 0, deque()) == pytest.approx(0.010)
 
 
 def test_a_controller_waiting_for_its_setpoint_holds_the_real_time_plant_until_it_has_one(

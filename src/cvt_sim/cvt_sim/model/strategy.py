@@ -136,6 +136,7 @@ class PwmController:
         # held each of the last decisions' periods above the adaptive rule's choice.
         self.horizon = self.settings.predictive.horizon
         self.held: deque[bool] = deque(maxlen=FIT_WINDOW)
+        self.guard_held = 0  # decisions whose period the floor lengthened, in all
 
     def fit_horizon(self) -> bool:
         """Lower the predictive horizon by one where the period floor held the period above the
@@ -172,7 +173,9 @@ class PwmController:
         w3, k = float(model.state[W3]), model.params.spring_rate
         period = s.adaptive.period(w3, reference, k, floor=self.period_floor)
         if self.period_floor > 0.0:
-            self.held.append(period > s.adaptive.period(w3, reference, k))
+            lengthened = period > s.adaptive.period(w3, reference, k)
+            self.held.append(lengthened)
+            self.guard_held += lengthened
         return period
 
     def decide(self, model: Plant, reference: Reference, fixed_period: float) -> PwmCommand:

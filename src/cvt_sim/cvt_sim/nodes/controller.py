@@ -104,6 +104,24 @@ def solve_guard(recent: Collection[float]) -> float:
     return GUARD_FACTOR * ranked[max(len(ranked) - 1 - GUARD_SPARED, 0)]
 
 
+def answer_time(now_ns: int, stamp_ns: int, received_ns: int, lags: deque[int]) -> float:
+    """Real time: from a sample's instant (its stamp [ns]) to now [s], so that the wait for it to
+    arrive and be taken counts too (on a busy machine as much as the solve).
+
+    From its reception (``received_ns``, on this host's clock, as ``now_ns``), plus how much
+    longer than the shortest of the recent answered samples' ``lags`` (stamp to reception,
+    which this one joins) it took to arrive: a sample the plant published late. The stamp is
+    on the plant's clock: an offset between the two clocks (the plant on another host, or a
+    clock stepped during the run) is in every lag alike, and so in none of these times.
+    Without a reception time (0), from the stamp.
+    """
+    if received_ns <= 0:
+        return (now_ns - stamp_ns) / 1e9
+    lag = received_ns - stamp_ns
+    lags.append(lag)
+    return (now_ns - received_ns + lag - min(lags)) / 1e9
+
+
 class ControllerNode(CvtNode):
     def __init__(self) -> None:
         super().__init__("controller")
@@ -120,9 +138,12 @@ class ControllerNode(CvtNode):
         self.preview_waits = 0
         self.preview_stalled = False  # a wait timed out: none again until a preview arrives
         self.solves = 0
-        # Real time: the last answers, sample instant to command [s].
+        # Real time: the last answers, sample instant to command [s] (answer_time), and the
+        # last answered samples' lags from their stamp to their reception [ns].
         self.recent_answers: deque[float] = deque(maxlen=GUARD_WINDOW)
+        self.recent_lags: deque[int] = deque(maxlen=GUARD_WINDOW)
         self.solve_shares: list[float] = []  # each solve's time per period it decided [-], the last SHARES_KEPT
+        self.answer_times: list[float] = []  # real time: each answer's time from its sample's instant [s], as many
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.previewed = 0  # solves that had a preview covering their horizon
         self.fallbacks = 0  # solves on the last setpoint message (no preview covered the sample)
@@ -302,26 +323,28 @@ class ControllerNode(CvtNode):
             self.preview_stalled = True
             self.resume(forced=True)
 
-    def on_state_data(self, data: bytes) -> None:
+    def on_state_data(self, data: bytes, info: dict[str, Any]) -> None:
         """A serialized state, then every one already queued behind it."""
-        self._take(data)
-        for got, _ in take_queued(self.state_sub):
-            self._take(got)
+        self._take(data, info)
+        for got, got_info in take_queued(self.state_sub):
+            self._take(got, got_info)
 
-    def _take(self, data: bytes) -> None:
+    def _take(self, data: bytes, info: dict[str, Any]) -> None:
         """One serialized state: screened on its first fields, decoded only when it is answered
         or held (most are passed by: one answer per period, twenty to fifty samples)."""
+        received = int(info.get("received_timestamp", 0) or 0)
         head = self.wire.state_head(data)
         if head is None or self.waiting is not None:
-            self.on_state(self._decoded(data))
+            self.on_state(self._decoded(data, received))
             return
         stamp, k, start, t_in = head
         if self._screen(stamp, k, start + t_in, t_in):
-            self._proceed(self._decoded(data))
+            self._proceed(self._decoded(data, received))
 
-    def _decoded(self, data: bytes) -> StateSample:
+    def _decoded(self, data: bytes, received: int) -> StateSample:
         rec = self.wire.state_record(data)
-        return state_sample(rec if rec is not None else deserialize_message(data, PlantState))
+        return state_sample(rec if rec is not None else deserialize_message(data, PlantState))._replace(
+            received_ns=received)
 
     def _times(self, msg: StateSample) -> tuple[float, float, float]:
         """(sample time, next boundary, reference horizon) [s] of an answer to ``msg``."""
@@ -349,6 +372,7 @@ class ControllerNode(CvtNode):
             self.sent_for = -1
             self.current = PwmCommand(period=self.params.pwm_period)
             self.ctrl.reset()
+            self.recent_lags.clear()
         self.epoch = epoch
         return not (k <= self.sent_for or time_in_period > 0.5 * self.current.period)  # once, early in it
 
@@ -387,11 +411,11 @@ class ControllerNode(CvtNode):
         # that took most of what was left is reported.
         left = self.current.period - float(msg.time_in_period)
         if not self.sim_time:
-            # From the sample's instant, so that the wait for it to arrive and be taken
-            # counts too (on a busy machine as much as the solve); at least the solve (a
-            # plant on another host whose clock runs ahead).
-            since = (self.get_clock().now().nanoseconds - msg.stamp_ns) / 1e9
+            since = answer_time(self.get_clock().now().nanoseconds, msg.stamp_ns, msg.received_ns, self.recent_lags)
             self.recent_answers.append(max(self.ctrl.last_solve_time, since))
+            self.answer_times.append(self.recent_answers[-1])
+            if len(self.answer_times) > 2 * SHARES_KEPT:
+                del self.answer_times[:-SHARES_KEPT]
             self.ctrl.period_floor = solve_guard(self.recent_answers)
             floor = self.ctrl.period_floor
             if self.ctrl.fit_horizon():  # the answers to come are a shorter horizon's: a fresh guard
@@ -402,6 +426,12 @@ class ControllerNode(CvtNode):
                     f"rule's in most of the last {FIT_WINDOW} decisions (guard {floor * 1e3:.1f} ms): horizon "
                     f"{self.ctrl.horizon} from now on (fit_horizon; a faster machine, or fit_horizon false, "
                     "keeps it)")
+            waited = since - self.ctrl.last_solve_time
+            if waited > 0.5 * left:
+                self.log.warn("slow_answer", f"a sample at {msg.time:.3f} s was answered {since * 1e3:.1f} ms after "
+                              f"its instant, {self.ctrl.last_solve_time * 1e3:.1f} ms of it the solve: it waited "
+                              f"{waited * 1e3:.1f} ms to arrive and be taken, of the {left * 1e3:.1f} ms left in "
+                              "its period (a busy machine or executor)")
         if not self.sim_time and self.ctrl.last_solve_time > 0.5 * left:
             self.log.warn("slow_solve", f"{s.strategy.value}: a solve took {self.ctrl.last_solve_time * 1e3:.1f} ms of "
                           f"the {left * 1e3:.1f} ms left in the period (worst so far "
@@ -469,6 +499,11 @@ class ControllerNode(CvtNode):
             q = np.percentile(self.solve_shares[-SHARES_KEPT:], [50, 99, 100])
             self.get_logger().info(f"solve time per period: p50 {q[0]:.4f}, p99 {q[1]:.4f}, max {q[2]:.4f} "
                                    f"(last {min(len(self.solve_shares), SHARES_KEPT)} solves)")
+        if self.answer_times:
+            a = np.percentile(self.answer_times[-SHARES_KEPT:], [50, 99, 100]) * 1e3
+            self.get_logger().info(f"answers from the sample's instant: p50 {a[0]:.2f} ms, p99 {a[1]:.2f} ms, max "
+                                   f"{a[2]:.2f} ms; the solve guard lengthened {self.ctrl.guard_held} of "
+                                   f"{self.solves} periods")
 
 
 def main(args: list[str] | None = None) -> None:

@@ -51,6 +51,7 @@ class StateSample(NamedTuple):
     state: FloatArray       # x = [theta1, theta3, omega1, omega3, theta2]
     load_torque: float      # [N*m]
     input_torque: float     # [N*m]
+    received_ns: int = 0    # when the reader's middleware received it, on the reader's clock (0: not known)
 
     @property
     def time(self) -> float:
