@@ -53,30 +53,60 @@ def test_batch_agrees_with_the_plant_where_it_says_exact(machine: str, actuator:
 
 @pytest.mark.parametrize(("load", "speed"), [(0.0, 10.0), (2000.0, 0.5), (3000.0, 0.3)])
 @pytest.mark.parametrize("actuator", [Actuator.CLUTCH, Actuator.BRAKE])
-def test_a_release_in_the_period_is_predicted_and_anything_after_it_is_left_to_the_plant(
+def test_a_release_in_the_period_is_predicted_and_what_follows_it_too(
         load: float, speed: float, actuator: Actuator) -> None:
     # A barely wound spring while the car rolls: the ratchet (clutch) or the over-running
     # clutch (brake) lets go within the period, HELD or RELEASED -> FREE. Against a heavy
-    # load the car then stops in FREE as well (ratchet_lock): a second event, the plant's.
+    # load the car then stops in FREE as well, and the ratchet catches it (ratchet_lock,
+    # FREE -> HELD): the batch follows that chain too.
     params = Parameters().replace(load_torque=load, damping_rate=0.9162, initial_output_speed=speed)
     plant = Plant(params, PwmCommand(period=0.05))
     ref = 100.0 if actuator is Actuator.CLUTCH else -100.0
     ons = np.array([2e-6, 5e-6, 2e-5, 2e-3])
     b = predict_periods(plant.tables, plant.augmented_state(), actuator, ons, 0.05, ref)
-    released = 0
+    released = caught = 0
     for i, u in enumerate(ons.tolist()):
         cmd = PwmCommand(actuator, u, 0.05, ref)
         causes = [c.cause for c in plant.clone().run_periods([cmd]).mode_changes]
-        if "ratchet_lock" in causes:
-            assert not b.exact[i], (u, causes)
-            continue
         assert b.exact[i], (u, causes)
         released += any(c in causes for c in ("ratchet_release", "overrun_release"))
+        caught += "ratchet_lock" in causes
         err, state = _sequential(plant, cmd)
         assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
         assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-11, atol=1e-12)
     if load == 0.0:
         assert released >= 3, "the short pulses here release within the period"
+    if (load, actuator) == (3000.0, Actuator.BRAKE):
+        assert caught >= 1, "against this load the car stops in the period and the ratchet catches it"
+
+
+@pytest.mark.parametrize("speed", [-0.05, -1e-4, 0.0, 1e-4, 0.02])
+def test_a_car_braked_to_rest_is_predicted_through_the_ratchet_catching_it(speed: float) -> None:
+    # The car at rest or nearly, the spring wound backwards (regenerative braking), the
+    # brake let go within the period: the over-running clutch lets go (RELEASED -> FREE),
+    # and as the car stops or rolls back the ratchet catches it (FREE -> HELD), at once or
+    # later in the period. The drive cycle's stops are this; there the batch once left most
+    # candidates to the plant, a decision then taking ~100 ms.
+    params = Parameters().replace(load_torque=40.0, damping_rate=0.9162)
+    plant = Plant(params, PwmCommand(period=0.05))
+    plant.set_state(np.array([0.0, 0.0, 1500.0, speed, -0.1]))
+    checked = caught = 0
+    for period in (0.01, 0.05):
+        ons = np.linspace(0.0, period, 21)
+        for ref in (-150.0, -20.0):
+            b = predict_periods(plant.tables, plant.augmented_state(), Actuator.BRAKE, ons, period, ref)
+            assert b.exact.mean() >= 0.9, (period, ref, b.exact)
+            for i in np.flatnonzero(b.exact):
+                cmd = PwmCommand(Actuator.BRAKE, float(ons[i]), period, ref)
+                causes = [c.cause for c in plant.clone().run_periods([cmd]).mode_changes]
+                caught += "ratchet_lock" in causes
+                err, state = _sequential(plant, cmd)
+                assert b.tracking_error[i] == pytest.approx(err, rel=1e-10, abs=1e-9), (period, ref, ons[i], causes)
+                scale = np.maximum(np.abs(state), 1.0)
+                assert np.all(np.abs(b.end[i, :N_STATE] - state) <= 1e-9 * scale), (causes, b.end[i], state)
+                checked += 1
+    assert checked >= 70
+    assert caught >= 20, "the ratchet catches the car in most of these periods"
 
 
 @pytest.mark.parametrize("actuator", [Actuator.CLUTCH, Actuator.BRAKE])

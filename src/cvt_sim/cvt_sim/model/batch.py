@@ -9,16 +9,22 @@ RELEASED, or FREE where the spring is unwound) for the rest of the period,
 each piece's ∫(y - r)² by the propagator's Gauss rule and its end state from
 one basis evaluation.
 
-Each piece may meet its mode's one state event: the ratchet or the
-over-running clutch letting go (HELD or RELEASED -> FREE), or the flywheel
-drained to rest in the pulse (ENGAGED -> STALLED). The event's instant is
-located by Newton's method on the exact solution, and the event's mode runs
-the rest of the piece. A candidate is ``exact`` only when nothing this leaves
+The pulse may meet its mode's one state event, the flywheel drained to rest
+(ENGAGED -> STALLED), and the event's mode runs the rest of it. The rest of
+the period is followed event to event, up to MAX_PIECES pieces: the ratchet
+or the over-running clutch letting go (HELD or RELEASED -> FREE), and in
+FREE, where both speeds change at constant rates, the car stopping against
+the ratchet (FREE -> HELD) or the flywheel catching the shaft up (-> RELEASED),
+each located on its line. Other instants are located by Newton's method on
+the exact solution. A car braked to rest goes RELEASED -> FREE -> HELD within
+a period. Each piece starts as the plant's do (:func:`.events.first_crossing`:
+an event function within rounding of zero at a piece's start does not count
+unless heading out). A candidate is ``exact`` only when nothing this leaves
 out can happen in it: each piece's event functions stay positive at the ends
-and on every node, with no dip between two nodes that could reach zero (in
-FREE, where either of two events could come first, neither may come). The
-rest (a second event, an event in FREE, a pulse from a flywheel at rest) are
-the caller's to predict the sequential way. Both are exact, so they agree to
+and on every node, with no dip between two nodes that could reach zero. The
+rest (a longer chain, two events at one instant in a row, where the plant's
+chatter dwell holds the mode, a pulse from a flywheel at rest) are the
+caller's to predict the sequential way. Both are exact, so they agree to
 rounding (tests compare them).
 """
 
@@ -30,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .events import AT_ONE_INSTANT, ROUNDING
 from .modes import N_AUG, TH2, TH3, W1, Actuator, FloatArray, Mode
 from .propagator import ModePropagator
 from .tables import ROW_Y, ROW_YD, ModeTables
@@ -81,25 +88,29 @@ def predict_periods(tables: Mapping[Mode, ModeTables], start: FloatArray, actuat
     tol = 1e-12 + 8 * _EPS * np.abs(z_sw[:, TH3])  # the plant's own settle tolerance
     error_sq = err_on.copy()
     end = z_sw.copy()
-    rest = t_off > 0.0
-    free = np.abs(delta) <= tol
-    for mode, mask in ((Mode.HELD, rest & (delta > tol)), (Mode.RELEASED, rest & (delta < -tol)),
-                       (Mode.FREE, rest & free)):
-        idx = np.flatnonzero(mask)
-        if idx.size == m:  # the common case: every candidate's rest in one mode
-            _snap(mode, end)
-            e, end, ok = _event_piece(tables, mode, end, t_off, reference)
-            error_sq += e
-            exact &= ok
-            break
-        if idx.size:
-            z_off = z_sw[idx]
-            _snap(mode, z_off)  # FREE: delta = 0 exactly, as the plant settles it
-            e, z1, ok = _event_piece(tables, mode, z_off, t_off[idx], reference)
-            error_sq[idx] += e
-            end[idx] = z1
-            exact[idx] &= ok
+    idx = np.flatnonzero(t_off > 0.0)
+    if idx.size == m:  # the common case: every candidate has a rest
+        e, end, ok = _chain(tables, _off_modes(delta, tol), end, t_off, reference)
+        error_sq += e
+        exact &= ok
+    elif idx.size:
+        e, z1, ok = _chain(tables, _off_modes(delta[idx], tol[idx]), z_sw[idx], t_off[idx], reference)
+        error_sq[idx] += e
+        end[idx] = z1
+        exact[idx] &= ok
     return BatchPrediction(error_sq, end, exact)
+
+
+def _off_modes(delta: FloatArray, tol: FloatArray) -> Mode | IntArray:
+    """The mode the switch-off leaves each candidate in, from its spring deflection: one Mode where
+    all share it (the common case), else one int per candidate."""
+    held = delta > tol
+    if held.all():
+        return Mode.HELD
+    released = delta < -tol
+    if released.all():
+        return Mode.RELEASED
+    return np.where(held, int(Mode.HELD), np.where(released, int(Mode.RELEASED), int(Mode.FREE)))
 
 
 def _snap(mode: Mode, z: FloatArray) -> None:
@@ -112,54 +123,184 @@ def _snap(mode: Mode, z: FloatArray) -> None:
 
 def _event_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, tau: FloatArray,
                  reference: float) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """``mode`` for tau, and the mode its one event leads to after the event where it comes first:
-    HELD or RELEASED -> FREE (the spring unwound to zero: the ratchet, or the over-running clutch,
-    lets go), ENGAGED -> STALLED (the flywheel drained to rest in the pulse)."""
+    """A pulse: ``mode`` (ENGAGED or BRAKED) for tau, and where its one event comes first, the
+    mode it leads to after it (ENGAGED -> STALLED: the flywheel drained to rest in the pulse)."""
     t = tables[mode]
-    if mode is Mode.FREE:
-        error_sq, z1, bad = _coast(t, z0, tau, reference)
-        return error_sq, z1, bad == _CLEAN
-    error_sq, z1, bad, piece = _piece(t, z0, tau, reference)
-    crossing = np.flatnonzero(bad == _CROSSED)
-    ok = bad == _CLEAN
+    error_sq, z1, status, te, target = _step(t, z0, tau, reference)
+    ok = status == _CLEAN
+    crossing = np.flatnonzero(status == _CROSSED)
     if crossing.size == 0:
         return error_sq, z1, ok
-    # The event's instant, from the bracket the scan found, by Newton's method on the exact g.
-    hz, a, b = piece.hz[crossing], piece.before[crossing], piece.at[crossing]
-    g, gd = hz[:, 1, :], hz[:, 2, :]
-    te = _newton(t.prop, piece.base[crossing, 1], g, piece.base[crossing, 2], gd, a, b,
-                 piece.g_before[crossing], piece.g_at[crossing])
-    e1, z_e, bad1, _ = _piece(t, z0[crossing], te, reference, check_end=False)
-    (target,) = {ev.target for ev in t.events}
-    _snap(target, z_e)  # as the plant's event handling makes it
-    if target is Mode.FREE:
-        e2, z2, bad2 = _coast(tables[target], z_e, tau[crossing] - te, reference)
-    else:
-        e2, z2, bad2, _ = _piece(tables[target], z_e, tau[crossing] - te, reference)
+    e2, z2, bad2, _ = _piece(tables[target], z1[crossing], tau[crossing] - te[crossing], reference)
     if target is Mode.STALLED:
         _snap(target, z2)  # the plant holds the flywheel at rest exactly through the piece
-    error_sq[crossing] = e1 + e2
+    error_sq[crossing] += e2
     z1[crossing] = z2
-    ok[crossing] = (bad1 == _CLEAN) & (bad2 == _CLEAN)
+    ok[crossing] = bad2 == _CLEAN
     return error_sq, z1, ok
 
 
-def _coast(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float) -> tuple[FloatArray, FloatArray, IntArray]:
-    """FREE for tau [s] from states z0 with delta = 0: ∫(y - r)², end states, status (as :func:`_piece`).
+def _step(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
+          entry: bool = False) -> tuple[FloatArray, FloatArray, IntArray, FloatArray, Mode]:
+    """A mode of one event for tau from states z0, stopping at that event: ∫(y - r)², end states
+    (at the event, as the plant's event handling leaves them), status, the event's time [s]
+    (inf where none) and the mode it leads to. ``entry``: the piece starts at an event (see
+    :func:`_piece`); an event due at once is _CROSSED at time 0."""
+    error_sq, z1, status, piece = _piece(t, z0, tau, reference, entry=entry)
+    te = np.full(z0.shape[0], np.inf)
+    target = t.events[0].target if t.events else Mode.FREE
+    if not status.any():  # the common case: no event
+        return error_sq, z1, status, te, target
+    now = np.flatnonzero(status == _AT_ONCE)
+    if now.size:
+        te[now], error_sq[now], z1[now] = 0.0, 0.0, z0[now]
+        status[now] = _CROSSED
+    crossing = np.flatnonzero((status == _CROSSED) & (te > 0.0))
+    if crossing.size:
+        # The event's instant, from the bracket the scan found, by Newton's method on the exact g.
+        hz, a, b = piece.hz[crossing], piece.before[crossing], piece.at[crossing]
+        g, gd = hz[:, 1, :], hz[:, 2, :]
+        te[crossing] = _newton(t.prop, piece.base[crossing, 1], g, piece.base[crossing, 2], gd, a, b,
+                               piece.g_before[crossing], piece.g_at[crossing])
+        e1, z_e, bad1, _ = _piece(t, z0[crossing], te[crossing], reference, check_end=False)
+        error_sq[crossing], z1[crossing] = e1, z_e
+        status[crossing[bad1 != _CLEAN]] = _UNSURE
+    hit = np.flatnonzero(status == _CROSSED)
+    if hit.size:
+        z_hit = z1[hit]
+        _snap(target, z_hit)  # as the plant's event handling makes it
+        z1[hit] = z_hit
+    return error_sq, z1, status, te, target
+
+
+def _free_step(t: ModeTables, z0: FloatArray, tau: FloatArray,
+               reference: float) -> tuple[FloatArray, FloatArray, IntArray, FloatArray, IntArray]:
+    """FREE for tau [s] from states z0 with delta = 0, stopping at its first event: ∫(y - r)²,
+    end states (at the event: delta = 0 exactly, as the plant leaves FREE), status, the
+    event's time [s] (inf where none) and the mode it leads to (as ints).
 
     FREE holds delta at 0, so y = k delta = 0 and no spring torque acts: both
     speeds change at a constant rate, and so do both event functions (omega3,
-    omega1 - omega3). The integral is r² tau, and an event function positive at
-    both ends stays positive between them: only the end needs evaluating.
+    omega1 - omega3). The integral is r² tau; each event's time is where its line
+    reaches zero. The plant's rules at a piece's start apply (:func:`_piece`): an
+    event function below rounding of zero, or at it and heading out, is an event at
+    once; one at zero heading in is none. Where both events come at one instant, or
+    an event function at zero is neither, the plant decides.
     """
     m = z0.shape[0]
     nb = t.prop.n_basis
     fn = t.prop.basis_rows(tau)  # (nb, m)
     z1 = z0 + np.einsum("mkb,bm->mk", (z0 @ t.state_op.T).reshape(m, N_AUG, nb), fn)
-    g_rows = t.watch_full[:, 1::2]
-    clean = np.all(z0 @ g_rows > 0.0, axis=1) & np.all(z1 @ g_rows > 0.0, axis=1)
-    status = np.where(clean | (tau <= 0.0), _CLEAN, _UNSURE).astype(np.intp)
-    return reference * reference * tau, z1, status
+    g_rows, gd_rows = t.watch_full[:, 1::2], t.watch_full[:, 2::2]
+    g0, g1, gd = z0 @ g_rows, z1 @ g_rows, z0 @ gd_rows  # (m, events)
+    status = np.full(m, _CLEAN, dtype=np.intp)
+    te = np.full(m, np.inf)
+    target = np.full(m, int(Mode.FREE), dtype=np.intp)
+    if bool(np.all(g0 > 0.0) and np.all(g1 > 0.0)):
+        return reference * reference * tau, z1, status, te, target  # the common case: no event
+    az = np.abs(z0)
+    g_tol, gd_tol = ROUNDING * (az @ np.abs(g_rows)), ROUNDING * (az @ np.abs(gd_rows))
+    at_once = (g0 < -g_tol) | ((np.abs(g0) <= g_tol) & (gd < -gd_tol))
+    boundary = ~at_once & (g0 <= g_tol)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        root = np.where(at_once, 0.0, np.where((g1 < 0.0) & ~boundary & (gd < 0.0), g0 / -gd, np.inf))
+    live = tau > 0.0
+    # At zero and below it by the end (the plant looks closer), or below it with a rate that
+    # says otherwise (rounding), or two events at once: the plant's.
+    unsure = (((boundary | ~(gd < 0.0)) & ~at_once & (g1 < 0.0)).any(axis=1)
+              | (np.count_nonzero(at_once, axis=1) > 1))
+    k = np.argmin(root, axis=1)
+    rows = np.arange(m)
+    first = root[rows, k]
+    hit = live & ~unsure & (first < np.inf)
+    status[live & unsure] = _UNSURE
+    idx = np.flatnonzero(hit)
+    if idx.size:
+        # The plant takes an event on its far side (events.root_past): g <= 0 there.
+        tk = np.minimum(first[idx], tau[idx])
+        z_e = z0[idx] + np.einsum("mkb,bm->mk", (z0[idx] @ t.state_op.T).reshape(idx.size, N_AUG, nb),
+                                  t.prop.basis_rows(tk))
+        z_e[:, TH2] = z_e[:, TH3]
+        z1[idx] = z_e
+        te[idx] = tk
+        status[idx] = _CROSSED
+        target[idx] = [int(t.events[j].target) for j in k[idx].tolist()]
+    error_sq = reference * reference * np.minimum(te, tau)
+    return error_sq, z1, status, te, target
+
+
+def _chain(tables: Mapping[Mode, ModeTables], modes: Mode | IntArray, z0: FloatArray, tau: FloatArray,
+           reference: float) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Switches off for tau [s] from states z0 (m, N_AUG, changed in place), in ``modes`` (HELD,
+    RELEASED or FREE: one for all, or an int each), through the state events that follow, up to
+    MAX_PIECES pieces: ∫(y - r)², end states, exact. Not exact: a chain longer than that, a
+    piece the batch cannot judge (:func:`_piece`), or two events at one instant in a row, where
+    the plant's chatter dwell would hold the mode."""
+    m = z0.shape[0]
+    ready: dict[int, _Step] = {}
+    if isinstance(modes, Mode):
+        _snap(modes, z0)  # FREE: delta = 0 exactly, as the plant settles it
+        only = _one_piece(tables, int(modes), z0, tau, reference, entry=False)
+        if not only[2].any():  # the common case: one mode, no event
+            return only[0], only[1], np.ones(m, dtype=bool)
+        ready[int(modes)] = only
+        modes = np.full(m, int(modes), dtype=np.intp)
+    else:
+        free = modes == int(Mode.FREE)
+        z0[free, TH2] = z0[free, TH3]
+    err = np.zeros(m)
+    end = z0.copy()
+    ok = np.ones(m, dtype=bool)
+    live = np.arange(m)
+    z, left, mode_of = z0, tau, np.asarray(modes)
+    in_row = np.zeros(m, dtype=np.intp)  # events in a row at one instant, as the plant counts them
+    entry = False  # the first piece starts at the switch-off, the rest at an event
+    for _ in range(MAX_PIECES):
+        parts: list[tuple[IntArray, FloatArray, FloatArray, IntArray, IntArray]] = []
+        for mode in (int(Mode.HELD), int(Mode.RELEASED), int(Mode.FREE)):
+            sel = np.flatnonzero(mode_of == mode)
+            if sel.size == 0:
+                continue
+            zs, ls = z[sel], left[sel]
+            e, z1, status, te, target = ready.pop(mode) if mode in ready else _one_piece(
+                tables, mode, zs, ls, reference, entry=entry)
+            gi = live[sel]
+            err[gi] += e
+            end[gi] = z1
+            ok[gi] &= status != _UNSURE
+            hit = np.flatnonzero(status == _CROSSED)
+            if hit.size:
+                row = np.where(te[hit] < _INSTANT, in_row[sel[hit]] + 1, 0)
+                go = row < 2
+                ok[gi[hit[~go]]] = False
+                hit = hit[go]
+                parts.append((gi[hit], z1[hit], ls[hit] - te[hit], target[hit], row[go]))
+        if not parts:
+            return err, end, ok
+        live = np.concatenate([p[0] for p in parts])
+        z = np.concatenate([p[1] for p in parts])
+        left = np.concatenate([p[2] for p in parts])
+        mode_of = np.concatenate([p[3] for p in parts])
+        in_row = np.concatenate([p[4] for p in parts])
+        entry = True
+    ok[live] = False  # still going after MAX_PIECES pieces: the plant's to follow
+    return err, end, ok
+
+
+_Step = tuple[FloatArray, FloatArray, IntArray, FloatArray, IntArray]
+_MODES = {int(mode): mode for mode in Mode}
+_FREE = int(Mode.FREE)
+_NO_TARGET: IntArray = np.zeros(0, dtype=np.intp)  # where no piece had an event
+
+
+def _one_piece(tables: Mapping[Mode, ModeTables], mode: int, z: FloatArray, tau: FloatArray, reference: float, *,
+               entry: bool) -> _Step:
+    """One piece of a switches-off chain in ``mode`` (an int), stopping at its first event (:func:`_step`,
+    :func:`_free_step`); the event's target mode per state, as ints."""
+    if mode == _FREE:
+        return _free_step(tables[Mode.FREE], z, tau, reference)
+    e, z1, status, te, to = _step(tables[_MODES[mode]], z, tau, reference, entry=entry)
+    return e, z1, status, te, (np.full(z.shape[0], int(to), dtype=np.intp) if status.any() else _NO_TARGET)
 
 
 def _newton(prop: ModePropagator, v0: FloatArray, hv: FloatArray, d0: FloatArray, hd: FloatArray, a: FloatArray,
@@ -234,7 +375,11 @@ def threshold_on_times(tables: Mapping[Mode, ModeTables], start: FloatArray, act
 
 
 _EPS = float(np.finfo(float).eps)
-_CLEAN, _CROSSED, _UNSURE = 0, 1, 2  # a piece's status: no event; g crossed zero (bracketed); maybe
+# A piece's status: no event; g crossed zero (bracketed); maybe; due at once (entered out of bounds).
+_CLEAN, _CROSSED, _UNSURE, _AT_ONCE = 0, 1, 2, 3
+_INSTANT = AT_ONE_INSTANT
+# Pieces of a period's switches-off part followed event to event (a car braked to rest needs three).
+MAX_PIECES = 4
 
 
 @dataclass(frozen=True)
@@ -250,13 +395,20 @@ class _Piece:
 
 
 def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
-           check_end: bool = True) -> tuple[FloatArray, FloatArray, IntArray, _Piece]:
+           check_end: bool = True, entry: bool = False) -> tuple[FloatArray, FloatArray, IntArray, _Piece]:
     """m pieces of one mode from states z0 (m, N_AUG) for tau (m,) [s].
 
     Returns ∫(y - r)², the end states, each piece's status (_CLEAN: its event function
     stays positive; _CROSSED: it crosses zero, first between ``before`` and ``at``;
     _UNSURE: a dip between two points might touch zero) and the event data. A piece
     that ends at its own event (``check_end`` False) is not judged by its last point.
+
+    ``entry``: the piece starts at an event, and the plant's rule for a piece's start
+    applies (:func:`.events.first_crossing`): an event function within rounding of zero
+    and not heading out does not count there (a ratchet that has just caught), and one
+    below that, or at zero heading out, is due at once (_AT_ONCE). Else a start at zero
+    is _UNSURE. Where the start counts so, a function at or below zero at the next point
+    (the plant looks closer there) is _UNSURE.
     """
     m = z0.shape[0]
     prop = t.prop
@@ -289,8 +441,16 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     if not check_end:
         g, gd, times = g[:, :, :-1], gd[:, :, :-1], times[:, :-1]
     nonpositive = g <= 0.0
+    at_once = boundary = None
+    if entry:  # one event in these modes
+        az = np.abs(z0)
+        g_tol, gd_tol = ROUNDING * (az @ np.abs(t.watch_full[:, 1])), ROUNDING * (az @ np.abs(t.watch_full[:, 2]))
+        g0, gd0 = g[:, 0, 0], gd[:, 0, 0]
+        at_once = (g0 < -g_tol) | ((np.abs(g0) <= g_tol) & (gd0 < -gd_tol))
+        boundary = ~at_once & (g0 <= g_tol)
+        nonpositive[boundary, 0, 0] = False
     dip = (gd[:, :, :-1] < 0.0) & (gd[:, :, 1:] > 0.0)  # the rate turning from falling to rising
-    if not (nonpositive.any() or dip.any()):
+    if not (nonpositive.any() or dip.any() or (at_once is not None and at_once.any())):
         return error_sq, z1, status, _Piece(hz, base, empty, empty, empty, empty)  # the common case: clean
     live = tau > 0.0
     # The first point where some event function is <= 0 ...
@@ -311,6 +471,9 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     status[live & ((first_down < n_pts) | (first_dip < n_pts))] = _UNSURE
     status[crossed] = _CROSSED
     status[live & (first_down == 0)] = _UNSURE  # at its own boundary already
+    if at_once is not None and boundary is not None:
+        status[live & boundary & (first_down == 1)] = _UNSURE  # caught, and out again by the next point
+        status[live & at_once] = _AT_ONCE
     k = np.minimum(first_down, n_pts - 1)
     rows = np.arange(m)
     km = np.maximum(k - 1, 0)

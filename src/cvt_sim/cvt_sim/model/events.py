@@ -19,6 +19,10 @@ from .propagator import ModePropagator
 
 # Root-finding tolerance on segment-local time [s] (the requirement is 1e-9 s).
 EVENT_XTOL = 1e-13
+# Relative rounding of an output evaluated as a sum of terms (x its sum of |terms|).
+ROUNDING = 1e-12
+# A piece shorter than this [s] ends at the instant it began: events in a row there are counted.
+AT_ONE_INSTANT = 1e-12
 
 
 def root_past(g: Callable[[float], float], a: float, b: float) -> float:

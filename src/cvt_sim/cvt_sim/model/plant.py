@@ -30,7 +30,7 @@ import numpy as np
 from . import roadload, speculative
 from .commands import PwmCommand
 from .energy import EnergyLedger, StoredEnergy, stored_energy
-from .events import extrema, first_crossing, scan_grid
+from .events import AT_ONE_INSTANT, ROUNDING, extrema, first_crossing, scan_grid
 from .modes import N_AUG, N_STATE, TH1, TH2, TH3, TIN, TOUT, W1, W3, Actuator, FloatArray, Mode
 from .params import FIELD_BY_NAME, Parameters
 from .report import ModeChange, PeriodAccumulator, PeriodReport
@@ -39,8 +39,6 @@ from .tables import N_COMMON, ROW_SLIP, ROW_Y, ROW_YD, EventFn, ModeTables, buil
 
 __all__ = ["AdvanceResult", "ModeChange", "PeriodReport", "Plant", "Samples", "sample_grid"]
 
-# Relative rounding of an output evaluated as a sum of terms (x its sum of |terms|).
-ROUNDING = 1e-12
 # Longest exactly propagated piece; longer spans are chained (keeps t^j terms small).
 MAX_SEGMENT = 1.0
 # State events in a row at one instant (within 1e-12 s) before the plant
@@ -564,7 +562,7 @@ class Plant:
             if not no_events:
                 self._chatter = 0  # a piece with room for an event and none: not sliding
             return
-        self._events_at_instant = self._events_at_instant + 1 if piece.tau < 1e-12 else 0
+        self._events_at_instant = self._events_at_instant + 1 if piece.tau < AT_ONE_INSTANT else 0
         if self._events_at_instant > MAX_EVENTS_AT_ONE_INSTANT:
             raise RuntimeError(f"Zeno chattering: {MAX_EVENTS_AT_ONE_INSTANT} state events at "
                                f"t = {self.time!r} s in mode {self.mode.name}")
