@@ -8,7 +8,9 @@ each phase's RMS tracking error. Targets (issue 12, on the machine of
 docs/benchmarks.md): in real time, predictive's p99 at most 25 % of its
 period at the 10 ms minimum, threshold's and optimal's at most 5 %; the
 real-time RMS error of the scenario's judged phase (the steps' launch, or
-the whole drive cycle) within 25 % of lockstep's.
+the whole drive cycle) within 25 % of lockstep's. In real time it also
+reports the controller's answers (sample instant to command, p99) and how
+many periods its solve guard lengthened, from the controller's exit log.
 
     python tests/bench/bench_solve.py [--scenario steps|drive-cycle] [--duration S]
                                       [--strategies threshold,optimal,predictive]
@@ -49,6 +51,10 @@ def run_demo(strategy: str, clock: str, duration: float | None, tmp: Path, scena
     log = (logs / "controller.log").read_text(errors="replace")
     m = re.search(r"solve time per period: p50 ([\d.]+), p99 ([\d.]+), max ([\d.]+)", log)
     periods = re.search(r"adaptive period \[([\d.e-]+), ([\d.e-]+)\]|period ([\d.e-]+) s", log)
+    # Real time: the answers from the sample's instant, and how often the guard lengthened a period.
+    ans = re.search(r"answers from the sample's instant: p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms; "
+                    r"the solve guard lengthened (\d+) of (\d+) periods", log)
+    horizon = re.search(r"horizon (\d+) at the end", log)
     judged = next((p for p in summary["phases"] if p["phase"] == JUDGED[scenario]), {})
     periods_run = sum(int(p["periods"]) for p in summary["phases"])
     return {"strategy": strategy, "clock": clock, "exit_codes": summary["exit_codes"],
@@ -61,7 +67,11 @@ def run_demo(strategy: str, clock: str, duration: float | None, tmp: Path, scena
             "judged_phase": JUDGED[scenario], "judged_rms": judged.get("rms_torque_error"),
             "rms": {p["phase"]: p.get("rms_torque_error") for p in summary["phases"]},
             "late_commands": summary["timing"].get("late_commands"),
-            "overruns": summary["timing"].get("overruns")}
+            "overruns": summary["timing"].get("overruns"),
+            "answer_ms": {"p50": float(ans.group(1)), "p99": float(ans.group(2)), "max": float(ans.group(3))}
+            if ans else None,
+            "guard_lengthened": int(ans.group(4)) if ans else None,
+            "horizon_at_end": int(horizon.group(1)) if horizon else None}
 
 
 def main() -> int:
@@ -81,12 +91,15 @@ def main() -> int:
             print(f"{strategy}, {clock}: {args.scenario}, {length} ...", flush=True)
             rows.append(run_demo(strategy, clock, args.duration, tmp, args.scenario))
     print(f"{'strategy':>11} {'clock':>9} {'solve/period p50':>17} {'p99':>7} {'max':>7} {'periods':>8} "
-          f"{'mean period':>12} {JUDGED[args.scenario] + ' RMS':>16} {'late cmds':>10}")
+          f"{'mean period':>12} {JUDGED[args.scenario] + ' RMS':>16} {'late cmds':>10} {'answer p99':>11} "
+          f"{'guard held':>11}")
     for r in rows:
         share = ("{:17.3f} {:7.3f} {:7.3f}".format(r["share_p50"], r["share_p99"], r["share_max"])
                  if r["share_p50"] is not None else f"{'n/a':>17} {'':>7} {'':>7}")
+        guard = (f"{r['answer_ms']['p99']:8.2f} ms {r['guard_lengthened']:11d}" if r["answer_ms"]
+                 else f"{'-':>11} {'-':>11}")  # lockstep has no guard
         print(f"{r['strategy']:>11} {r['clock']:>9} {share} {r['periods']:8d} {r['mean_period_s'] * 1e3:10.1f} ms "
-              f"{r['judged_rms'] or float('nan'):16.1f} {r['late_commands']!s:>10}")
+              f"{r['judged_rms'] or float('nan'):16.1f} {r['late_commands']!s:>10} {guard}")
     targets = {}
     for strategy in args.strategies.split(","):
         rt = next(r for r in rows if r["strategy"] == strategy and r["clock"] == "realtime")
