@@ -171,7 +171,8 @@ def print_summary(s: dict[str, Any]) -> None:
     print(f"cvt_sim demo: {s['duration']:.1f} s, {s['cycles']} periods, {s.get('strategy')} strategy, "
           f"{s.get('period_mode')} period")
     if "machine" in s:
-        print(f"machine: {s['machine']}: {MACHINES.get(s['machine'], DRIVE_MACHINE).about}")
+        machine = DRIVE_MACHINE if s["machine"] == "drive-cycle" else MACHINES[s["machine"]]
+        print(f"machine: {s['machine']}: {machine.about}")
     if s.get("scenario") == "drive-cycle":
         print(f"scenario: the drive cycle ({DRIVE_TRACE}); its setpoint below is the RMS of the torque demanded")
     print(f"{'phase':>22} {'setpoint':>9} {'periods':>7} {'mean err':>9} {'RMS err':>9} {'floor':>7} {'bound':>7} "
@@ -259,6 +260,16 @@ def share_file(relative: str) -> str:
     from ament_index_python.packages import get_package_share_directory
 
     return str(Path(get_package_share_directory("cvt_sim")) / relative)
+
+
+def machine_spring_rate(args: argparse.Namespace) -> float | None:
+    """The run's spring rate [N*m/rad] where its machine sets one: the drive cycle's file, or a
+    --machine's overrides (None: the paper's)."""
+    if args.scenario == "drive-cycle":
+        from .model.params import load_config
+
+        return load_config(share_file(DRIVE_CONFIG)).spring_rate
+    return MACHINES[args.machine].overrides.get("spring_rate")
 
 
 def node_commands(args: argparse.Namespace, bag: Path, readers: int) -> dict[str, list[str]]:
@@ -436,7 +447,7 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
                 codes["recorder"] = stop([recorder], STOP_BOUND["recorder"])[0]
     mon.data.last_state = mon.last_state()
     summary = summarize(mon.data, args.duration, realtime=args.clock == "realtime",
-                        spring_rate=MACHINES.get(args.machine, DRIVE_MACHINE).overrides.get("spring_rate"),
+                        spring_rate=machine_spring_rate(args),
                         period_mode=args.period_mode, scenario=args.scenario)
     summary.update(clock=args.clock, strategy=args.strategy, machine=args.machine, period_mode=args.period_mode,
                    scenario=args.scenario,
