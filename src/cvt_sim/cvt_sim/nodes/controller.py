@@ -104,6 +104,13 @@ def solve_guard(recent: Collection[float]) -> float:
     return GUARD_FACTOR * ranked[max(len(ranked) - 1 - GUARD_SPARED, 0)]
 
 
+def keep_recent(values: list[float], value: float) -> None:
+    """Append ``value``, keeping at least the last SHARES_KEPT (trimmed now and then, not per call)."""
+    values.append(value)
+    if len(values) > 2 * SHARES_KEPT:
+        del values[:-SHARES_KEPT]
+
+
 def answer_time(now_ns: int, stamp_ns: int, received_ns: int, lags: deque[int]) -> float:
     """Real time: from a sample's instant (its stamp [ns]) to now [s], so that the wait for it to
     arrive and be taken counts too (on a busy machine as much as the solve).
@@ -403,9 +410,7 @@ class ControllerNode(CvtNode):
         self.fallbacks += source == "setpoint"
         cmd = self.ctrl.decide(model, reference, self.params.pwm_period)
         self.solves += 1
-        self.solve_shares.append(self.ctrl.last_solve_time / cmd.period)
-        if len(self.solve_shares) > 2 * SHARES_KEPT:
-            del self.solve_shares[:-SHARES_KEPT]
+        keep_recent(self.solve_shares, self.ctrl.last_solve_time / cmd.period)
         # Real time: a command must be ready before its boundary (lockstep waits for
         # it), so the adaptive period stays above the guard (solve_guard), and a solve
         # that took most of what was left is reported.
@@ -413,9 +418,7 @@ class ControllerNode(CvtNode):
         if not self.sim_time:
             since = answer_time(self.get_clock().now().nanoseconds, msg.stamp_ns, msg.received_ns, self.recent_lags)
             self.recent_answers.append(max(self.ctrl.last_solve_time, since))
-            self.answer_times.append(self.recent_answers[-1])
-            if len(self.answer_times) > 2 * SHARES_KEPT:
-                del self.answer_times[:-SHARES_KEPT]
+            keep_recent(self.answer_times, self.recent_answers[-1])
             self.ctrl.period_floor = solve_guard(self.recent_answers)
             floor = self.ctrl.period_floor
             if self.ctrl.fit_horizon():  # the answers to come are a shorter horizon's: a fresh guard
