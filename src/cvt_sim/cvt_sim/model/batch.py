@@ -290,7 +290,6 @@ def _chain(tables: Mapping[Mode, ModeTables], modes: Mode | IntArray, z0: FloatA
 _Step = tuple[FloatArray, FloatArray, IntArray, FloatArray, IntArray]
 _MODES = {int(mode): mode for mode in Mode}
 _FREE = int(Mode.FREE)
-_NO_TARGET: IntArray = np.zeros(0, dtype=np.intp)  # where no piece had an event
 
 
 def _one_piece(tables: Mapping[Mode, ModeTables], mode: int, z: FloatArray, tau: FloatArray, reference: float, *,
@@ -300,7 +299,7 @@ def _one_piece(tables: Mapping[Mode, ModeTables], mode: int, z: FloatArray, tau:
     if mode == _FREE:
         return _free_step(tables[Mode.FREE], z, tau, reference)
     e, z1, status, te, to = _step(tables[_MODES[mode]], z, tau, reference, entry=entry)
-    return e, z1, status, te, (np.full(z.shape[0], int(to), dtype=np.intp) if status.any() else _NO_TARGET)
+    return e, z1, status, te, np.full(z.shape[0], int(to), dtype=np.intp)
 
 
 def _newton(prop: ModePropagator, v0: FloatArray, hv: FloatArray, d0: FloatArray, hd: FloatArray, a: FloatArray,
