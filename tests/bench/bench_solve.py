@@ -32,9 +32,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from calibrate import calibration, describe
 from scratch import finish, scratch_dir
 
+from cvt_sim.demo import DRIVE_PHASE, PHASES
+
 SHARE_TARGET = {"threshold": 0.05, "optimal": 0.05, "predictive": 0.25}
 RMS_TOLERANCE = 0.25  # real-time RMS of the judged phase within this fraction of lockstep's
-JUDGED = {"steps": "launch", "drive-cycle": "drive cycle"}  # the phase each scenario is judged on
+# The phase each scenario is judged on: the steps' launch, the drive cycle's one phase.
+JUDGED = {"steps": PHASES[0][0], "drive-cycle": DRIVE_PHASE}
 
 
 def run_demo(strategy: str, clock: str, duration: float | None, tmp: Path, scenario: str = "steps") -> dict[str, Any]:
