@@ -215,6 +215,27 @@ def test_a_pulse_that_drains_the_flywheel_to_rest_is_predicted(machine: str) -> 
     assert stalled == 3, "the three long pulses stall the flywheel"
 
 
+@pytest.mark.parametrize("actuator", [Actuator.CLUTCH, Actuator.BRAKE])
+def test_a_flywheel_caught_by_the_ratchet_in_the_rest_of_a_period_is_predicted(actuator: Actuator) -> None:
+    # A car rolling back under a heavy load, the spring wound backwards, a nearly empty flywheel:
+    # after the pulse, RELEASED drains the flywheel to rest (-> CAUGHT), the car unwinds the
+    # spring (-> FREE) and the ratchet takes it (-> HELD), all within the period.
+    params = Parameters().replace(load_torque=2103.68)
+    plant = Plant(params, PwmCommand(period=0.05))
+    plant.set_state(np.array([0.0, 0.0, 22.03, 0.0, -0.1566]))
+    ons = np.array([0.0, 0.0014, 0.004, 0.012, 0.016])
+    b = predict_periods(plant.tables, plant.augmented_state(), actuator, ons, 0.05, -200.0)
+    caught = 0
+    for i, u in enumerate(ons.tolist()):
+        cmd = PwmCommand(actuator, u, 0.05, -200.0)
+        caught += "CAUGHT" in [c.mode.name for c in plant.clone().run_periods([cmd]).mode_changes]
+        assert b.exact[i], u
+        err, state = _sequential(plant, cmd)
+        assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
+        assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-11, atol=1e-12)
+    assert caught >= 4, "the ratchet catches the flywheel after the short pulses"
+
+
 @pytest.mark.parametrize(("name", "f", "x_min"), [
     # smooth, with a cubic term: no parabola's vertex is the minimum
     ("smooth", lambda x: (x - 0.3141) ** 2 * (1.0 + 2.0 * x), 0.3141),

@@ -95,3 +95,59 @@ def test_no_chattering_at_rest_under_load() -> None:
     plant = Plant()
     res = plant.advance_to(0.5)
     assert [(c.mode, c.cause) for c in res.mode_changes] == [(Mode.HELD, "ratchet_lock")]
+
+
+def _root(dyn_name: str, params: Parameters, z0: np.ndarray, row: np.ndarray, t_max: float) -> float:
+    """Where row . z(t) crosses zero in one mode's dynamics, from scipy's expm (independent of the plant)."""
+    import scipy.linalg as sla
+
+    from cvt_sim.model import Dynamics, system_matrix
+    m = system_matrix(Dynamics[dyn_name], params)
+    return float(brentq(lambda t: row @ (sla.expm(m * t) @ z0), 1e-9, t_max, xtol=1e-15))
+
+
+def test_a_flywheel_dragged_towards_a_car_rolling_back_is_caught_by_the_ratchet() -> None:
+    # Brake off, spring wound backwards (RELEASED), a nearly empty flywheel and a heavy load
+    # rolling the car back: the damper drags the flywheel towards the output until it stops.
+    # The ratchet holds it there through the over-running clutch (CAUGHT); it never turns backwards.
+    tout = 2103.68
+    x0 = [0.0, 0.0, 22.03, 0.0, -0.1566]
+    plant = _plant(x0, tout)
+    assert plant.mode is Mode.RELEASED
+    r0 = plant.ledger.residual(plant.stored())
+    res = plant.advance_to(0.15, np.linspace(0.0, 0.15, 1501))
+    caught = [c for c in res.mode_changes if c.mode is Mode.CAUGHT]
+    assert caught and caught[0].cause == "flywheel_stall" and caught[0].previous is Mode.RELEASED
+    z0 = np.array([*x0, 0.0, tout])
+    w1 = np.eye(7)[2]
+    assert abs(caught[0].time - _root("ON", P.replace(load_torque=tout), z0, w1, 0.1)) < 1e-9
+    s = res.samples
+    assert np.all(s.state[:, 2] >= 0.0), "the flywheel turned backwards"
+    held = s.mode == int(Mode.CAUGHT)
+    assert held.any() and np.all(s.state[held, 2] == 0.0) and np.all(s.omega2[held] == 0.0)
+    # The car rolls on back, unwinding the spring: the over-running clutch lets go (FREE), and
+    # the ratchet takes the spring's input (HELD).
+    assert [c.cause for c in res.mode_changes][1:3] == ["overrun_release", "ratchet_lock"]
+    stored = plant.stored()
+    assert abs(plant.ledger.residual(stored) - r0) <= 1e-9 * (abs(stored.total) + plant.ledger.dissipated)
+
+
+def test_a_caught_flywheel_is_let_go_where_the_spring_would_turn_it_forwards() -> None:
+    # At rest, spring wound backwards, the car rolling back fast enough that the damper's drag
+    # outweighs the spring: caught from the start. A forward push slows the car until the
+    # ratchet's lock torque k delta - b omega3 - Tin reaches zero: the spring then drives the
+    # flywheel forwards through the over-running clutch (RELEASED).
+    params = P.replace(damping_rate=500.0, load_torque=-2000.0)
+    plant = Plant(params)
+    plant.reset(PwmCommand(Actuator.NONE, 0.0, 10.0))
+    x0 = [0.0, 0.0, 0.0, -1.2, -0.5]
+    plant.set_state(np.array(x0))
+    assert plant.mode is Mode.CAUGHT
+    res = plant.advance_to(0.1)
+    let_go = [c for c in res.mode_changes if c.cause == "flywheel_unstall"]
+    assert let_go and let_go[0].previous is Mode.CAUGHT and let_go[0].mode is Mode.RELEASED
+    k, b = params.spring_rate, params.damping_rate
+    lock = np.array([0.0, -k, 0.0, -b, k, -1.0, 0.0])
+    z0 = np.array([*x0, 0.0, -2000.0])
+    assert abs(let_go[0].time - _root("STALL", params, z0, lock, 0.1)) < 1e-9
+    assert plant.mode is Mode.RELEASED and plant.state[2] > 0.0

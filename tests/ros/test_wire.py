@@ -111,3 +111,10 @@ def test_a_state_padded_as_a_fast_dds_reader_receives_it_reads_back(period: tupl
     padded = data + bytes(-len(data) % 4)
     assert wire.state_record(padded) is not None and wire.state_head(padded) == wire.state_head(data)
     assert wire.state_record(padded + bytes(4)) is None and wire.state_record(data[:-4]) is None
+
+
+def test_plant_state_names_every_mode_with_the_cores_number() -> None:
+    from cvt_sim.model import Mode
+
+    assert {m.name: int(m) for m in Mode} == {name[len("MODE_"):]: getattr(PlantState, name)
+                                              for name in dir(PlantState) if name.startswith("MODE_")}

@@ -6,6 +6,7 @@ uint8 MODE_FREE=2       # switches off, delta = 0: the spring input turns with t
 uint8 MODE_BRAKED=3     # brake on: spring input held
 uint8 MODE_RELEASED=4   # brake off, delta < 0: the over-running clutch drives the flywheel
 uint8 MODE_STALLED=5    # clutch on with the flywheel at rest against the ratchet
+uint8 MODE_CAUGHT=6     # brake off, delta < 0, the flywheel at rest: the ratchet holds it through the over-running clutch
 
 uint8 SIM_RUNNING=0        # sim_state: lockstep runs freely (always, in real time)
 uint8 SIM_PAUSED=1         # /cvt/sim_control paused it

@@ -12,20 +12,23 @@ one basis evaluation.
 The pulse may meet its mode's one state event, the flywheel drained to rest
 (ENGAGED -> STALLED), and the event's mode runs the rest of it. The rest of
 the period is followed event to event, up to MAX_PIECES pieces: the ratchet
-or the over-running clutch letting go (HELD or RELEASED -> FREE), and in
-FREE, where both speeds change at constant rates, the car stopping against
-the ratchet (FREE -> HELD) or the flywheel catching the shaft up (-> RELEASED),
-each located on its line. Other instants are located by Newton's method on
-the exact solution. A car braked to rest goes RELEASED -> FREE -> HELD within
-a period. Each piece starts as the plant's do (:func:`.events.first_crossing`:
-an event function within rounding of zero at a piece's start does not count
-unless heading out). A candidate is ``exact`` only when nothing this leaves
-out can happen in it: each piece's event functions stay positive at the ends
-and on every node, with no dip between two nodes that could reach zero. The
-rest (a longer chain, two events at one instant in a row, where the plant's
-chatter dwell holds the mode, a pulse from a flywheel at rest) are the
-caller's to predict the sequential way. Both are exact, so they agree to
-rounding (tests compare them).
+or the over-running clutch letting go (HELD or RELEASED -> FREE), the
+flywheel drained to rest in RELEASED and caught by the ratchet (-> CAUGHT,
+and out of it again), and in FREE, where both speeds change at constant
+rates, the car stopping against the ratchet (FREE -> HELD) or the flywheel
+catching the shaft up (-> RELEASED), each located on its line. Other
+instants are located by Newton's method on the exact solution (in a mode of
+two events, where one alone falls first). A car braked to rest goes
+RELEASED -> FREE -> HELD within a period. Each piece starts as the plant's
+do (:func:`.events.first_crossing`: an event function within rounding of
+zero at a piece's start does not count unless heading out). A candidate is
+``exact`` only when nothing this leaves out can happen in it: each piece's
+event functions stay positive at the ends and on every node, with no dip
+between two nodes that could reach zero. The rest (a longer chain, two
+events at one instant in a row, where the plant's chatter dwell holds the
+mode, a pulse from a flywheel at rest) are the caller's to predict the
+sequential way. Both are exact, so they agree to rounding (tests compare
+them).
 """
 
 from __future__ import annotations
@@ -90,35 +93,54 @@ def predict_periods(tables: Mapping[Mode, ModeTables], start: FloatArray, actuat
     end = z_sw.copy()
     idx = np.flatnonzero(t_off > 0.0)
     if idx.size == m:  # the common case: every candidate has a rest
-        e, end, ok = _chain(tables, _off_modes(delta, tol), end, t_off, reference)
+        e, end, ok = _chain(tables, _off_modes(tables, end, delta, tol), end, t_off, reference)
         error_sq += e
         exact &= ok
     elif idx.size:
-        e, z1, ok = _chain(tables, _off_modes(delta[idx], tol[idx]), z_sw[idx], t_off[idx], reference)
+        z_off = z_sw[idx]
+        e, z1, ok = _chain(tables, _off_modes(tables, z_off, delta[idx], tol[idx]), z_off, t_off[idx], reference)
         error_sq[idx] += e
         end[idx] = z1
         exact[idx] &= ok
     return BatchPrediction(error_sq, end, exact)
 
 
-def _off_modes(delta: FloatArray, tol: FloatArray) -> Mode | IntArray:
-    """The mode the switch-off leaves each candidate in, from its spring deflection: one Mode where
-    all share it (the common case), else one int per candidate."""
+def _off_modes(tables: Mapping[Mode, ModeTables], z: FloatArray, delta: FloatArray,
+               tol: FloatArray) -> Mode | IntArray:
+    """The mode the switch-off leaves each candidate (states z) in, as the plant settles it: from
+    the spring deflection, and CAUGHT for RELEASED with the flywheel at rest and the ratchet's lock
+    torque >= 0. One Mode where all share it (the common case), else one int per candidate."""
     held = delta > tol
     if held.all():
         return Mode.HELD
     released = delta < -tol
-    if released.all():
+    caught = released & (z[:, W1] <= 0.0)
+    if caught.any():
+        caught &= z @ tables[Mode.CAUGHT].watch_full[:, 1] >= 0.0  # CAUGHT's first event: the lock torque
+    if released.all() and not caught.any():
         return Mode.RELEASED
-    return np.where(held, int(Mode.HELD), np.where(released, int(Mode.RELEASED), int(Mode.FREE)))
+    modes = np.where(held, int(Mode.HELD), np.where(released, int(Mode.RELEASED), _FREE))
+    modes[caught] = _CAUGHT
+    return modes
 
 
 def _snap(mode: Mode, z: FloatArray) -> None:
-    """What the plant makes exact in ``mode`` (states z, in place): delta = 0 in FREE, omega1 = 0 STALLED."""
+    """What the plant makes exact in ``mode`` (states z, in place): delta = 0 in FREE, omega1 = 0
+    where the ratchet holds the flywheel at rest (STALLED, CAUGHT)."""
     if mode is Mode.FREE:
         z[:, TH2] = z[:, TH3]
-    elif mode is Mode.STALLED:
+    elif mode in (Mode.STALLED, Mode.CAUGHT):
         z[:, W1] = 0.0
+
+
+def _snap_each(modes: IntArray, z: FloatArray) -> None:
+    """:func:`_snap` with one mode (an int) per state."""
+    free = modes == _FREE
+    if free.any():
+        z[free, TH2] = z[free, TH3]
+    at_rest = (modes == _STALLED) | (modes == _CAUGHT)
+    if at_rest.any():
+        z[at_rest, W1] = 0.0
 
 
 def _event_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, tau: FloatArray,
@@ -126,11 +148,12 @@ def _event_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, 
     """A pulse: ``mode`` (ENGAGED or BRAKED) for tau, and where its one event comes first, the
     mode it leads to after it (ENGAGED -> STALLED: the flywheel drained to rest in the pulse)."""
     t = tables[mode]
-    error_sq, z1, status, te, target = _step(t, z0, tau, reference)
+    error_sq, z1, status, te, _ = _step(t, z0, tau, reference)
     ok = status == _CLEAN
     crossing = np.flatnonzero(status == _CROSSED)
     if crossing.size == 0:
         return error_sq, z1, ok
+    target = t.events[0].target  # a pulse's mode has one event
     e2, z2, bad2, _ = _piece(tables[target], z1[crossing], tau[crossing] - te[crossing], reference)
     if target is Mode.STALLED:
         _snap(target, z2)  # the plant holds the flywheel at rest exactly through the piece
@@ -141,16 +164,17 @@ def _event_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, 
 
 
 def _step(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
-          entry: bool = False) -> tuple[FloatArray, FloatArray, IntArray, FloatArray, Mode]:
-    """A mode of one event for tau from states z0, stopping at that event: ∫(y - r)², end states
-    (at the event, as the plant's event handling leaves them), status, the event's time [s]
-    (inf where none) and the mode it leads to. ``entry``: the piece starts at an event (see
+          entry: bool = False) -> tuple[FloatArray, FloatArray, IntArray, FloatArray, IntArray]:
+    """A mode for tau from states z0, stopping at its first event: ∫(y - r)², end states (at the
+    event, as the plant's event handling leaves them), status, the event's time [s] (inf where
+    none) and the mode it leads to (as ints). ``entry``: the piece starts at an event (see
     :func:`_piece`); an event due at once is _CROSSED at time 0."""
     error_sq, z1, status, piece = _piece(t, z0, tau, reference, entry=entry)
-    te = np.full(z0.shape[0], np.inf)
-    target = t.events[0].target if t.events else Mode.FREE
+    m = z0.shape[0]
+    te = np.full(m, np.inf)
     if not status.any():  # the common case: no event
-        return error_sq, z1, status, te, target
+        return error_sq, z1, status, te, np.full(m, int(t.events[0].target) if t.events else _FREE, dtype=np.intp)
+    target = np.array([int(ev.target) for ev in t.events], dtype=np.intp)[piece.event]
     now = np.flatnonzero(status == _AT_ONCE)
     if now.size:
         te[now], error_sq[now], z1[now] = 0.0, 0.0, z0[now]
@@ -158,9 +182,12 @@ def _step(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     crossing = np.flatnonzero((status == _CROSSED) & (te > 0.0))
     if crossing.size:
         # The event's instant, from the bracket the scan found, by Newton's method on the exact g.
+        row = 1 + 2 * piece.event[crossing]  # g's watch row; its rate follows
         hz, a, b = piece.hz[crossing], piece.before[crossing], piece.at[crossing]
-        g, gd = hz[:, 1, :], hz[:, 2, :]
-        te[crossing] = _newton(t.prop, piece.base[crossing, 1], g, piece.base[crossing, 2], gd, a, b,
+        sel = np.arange(crossing.size)
+        g, gd = hz[sel, row, :], hz[sel, row + 1, :]
+        base = piece.base[crossing]
+        te[crossing] = _newton(t.prop, base[sel, row], g, base[sel, row + 1], gd, a, b,
                                piece.g_before[crossing], piece.g_at[crossing])
         e1, z_e, bad1, _ = _piece(t, z0[crossing], te[crossing], reference, check_end=False)
         error_sq[crossing], z1[crossing] = e1, z_e
@@ -168,7 +195,10 @@ def _step(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     hit = np.flatnonzero(status == _CROSSED)
     if hit.size:
         z_hit = z1[hit]
-        _snap(target, z_hit)  # as the plant's event handling makes it
+        if len(t.events) == 1:  # as the plant's event handling makes it
+            _snap(t.events[0].target, z_hit)
+        else:
+            _snap_each(target[hit], z_hit)
         z1[hit] = z_hit
     return error_sq, z1, status, te, target
 
@@ -232,7 +262,7 @@ def _free_step(t: ModeTables, z0: FloatArray, tau: FloatArray,
 def _chain(tables: Mapping[Mode, ModeTables], modes: Mode | IntArray, z0: FloatArray, tau: FloatArray,
            reference: float) -> tuple[FloatArray, FloatArray, BoolArray]:
     """Switches off for tau [s] from states z0 (m, N_AUG, changed in place), in ``modes`` (HELD,
-    RELEASED or FREE: one for all, or an int each), through the state events that follow, up to
+    RELEASED, FREE or CAUGHT: one for all, or an int each), through the state events that follow, up to
     MAX_PIECES pieces: ∫(y - r)², end states, exact. Not exact: a chain longer than that, a
     piece the batch cannot judge (:func:`_piece`), or two events at one instant in a row, where
     the plant's chatter dwell would hold the mode."""
@@ -246,8 +276,7 @@ def _chain(tables: Mapping[Mode, ModeTables], modes: Mode | IntArray, z0: FloatA
         ready[int(modes)] = only
         modes = np.full(m, int(modes), dtype=np.intp)
     else:
-        free = modes == int(Mode.FREE)
-        z0[free, TH2] = z0[free, TH3]
+        _snap_each(modes, z0)  # as the plant settles each
     err = np.zeros(m)
     end = z0.copy()
     ok = np.ones(m, dtype=bool)
@@ -257,7 +286,7 @@ def _chain(tables: Mapping[Mode, ModeTables], modes: Mode | IntArray, z0: FloatA
     entry = False  # the first piece starts at the switch-off, the rest at an event
     for _ in range(MAX_PIECES):
         parts: list[tuple[IntArray, FloatArray, FloatArray, IntArray, IntArray]] = []
-        for mode in (int(Mode.HELD), int(Mode.RELEASED), int(Mode.FREE)):
+        for mode in _OFF_MODES:
             sel = np.flatnonzero(mode_of == mode)
             if sel.size == 0:
                 continue
@@ -289,7 +318,8 @@ def _chain(tables: Mapping[Mode, ModeTables], modes: Mode | IntArray, z0: FloatA
 
 _Step = tuple[FloatArray, FloatArray, IntArray, FloatArray, IntArray]
 _MODES = {int(mode): mode for mode in Mode}
-_FREE = int(Mode.FREE)
+_FREE, _STALLED, _CAUGHT = int(Mode.FREE), int(Mode.STALLED), int(Mode.CAUGHT)
+_OFF_MODES = (int(Mode.HELD), int(Mode.RELEASED), _FREE, _CAUGHT)  # the switches-off modes
 
 
 def _one_piece(tables: Mapping[Mode, ModeTables], mode: int, z: FloatArray, tau: FloatArray, reference: float, *,
@@ -298,8 +328,7 @@ def _one_piece(tables: Mapping[Mode, ModeTables], mode: int, z: FloatArray, tau:
     :func:`_free_step`); the event's target mode per state, as ints."""
     if mode == _FREE:
         return _free_step(tables[Mode.FREE], z, tau, reference)
-    e, z1, status, te, to = _step(tables[_MODES[mode]], z, tau, reference, entry=entry)
-    return e, z1, status, te, np.full(z.shape[0], int(to), dtype=np.intp)
+    return _step(tables[_MODES[mode]], z, tau, reference, entry=entry)
 
 
 def _newton(prop: ModePropagator, v0: FloatArray, hv: FloatArray, d0: FloatArray, hd: FloatArray, a: FloatArray,
@@ -379,6 +408,7 @@ _CLEAN, _CROSSED, _UNSURE, _AT_ONCE = 0, 1, 2, 3
 _INSTANT = AT_ONE_INSTANT
 # Pieces of a period's switches-off part followed event to event (a car braked to rest needs three).
 MAX_PIECES = 4
+_NO_EVENT = np.zeros(0, dtype=np.intp)
 
 
 @dataclass(frozen=True)
@@ -391,6 +421,7 @@ class _Piece:
     at: FloatArray      # (m,): the first point with g <= 0 [s]
     g_before: FloatArray  # (m,): g there
     g_at: FloatArray      # (m,): and there
+    event: IntArray       # (m,): which of the mode's events that is
 
 
 def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
@@ -415,7 +446,7 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     empty = np.zeros(m)
     if m == 0:
         return empty, z0.copy(), np.zeros(0, dtype=np.intp), _Piece(np.zeros((0, 0, nb)), np.zeros((0, 0)),
-                                                                     empty, empty, empty, empty)
+                                                                     empty, empty, empty, empty, _NO_EVENT)
     unit, wunit = prop.unit_rule(float(tau.max()))
     q = unit.size
     # Every node of the rule, then the piece's end, as times from its start.
@@ -435,48 +466,57 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     z1 = z0 + np.matmul((z0 @ t.state_op.T).reshape(m, N_AUG, nb), fn[:, :, -1:])[:, :, 0]
     status = np.zeros(m, dtype=np.intp)
     if not t.events:
-        return error_sq, z1, status, _Piece(hz, base, empty, empty, empty, empty)
+        return error_sq, z1, status, _Piece(hz, base, empty, empty, empty, empty, _NO_EVENT)
     g, gd = watch[:, 1::2, :], watch[:, 2::2, :]  # (m, events, points)
     if not check_end:
         g, gd, times = g[:, :, :-1], gd[:, :, :-1], times[:, :-1]
     nonpositive = g <= 0.0
     at_once = boundary = None
-    if entry:  # one event in these modes
+    if entry:
         az = np.abs(z0)
-        g_tol, gd_tol = ROUNDING * (az @ np.abs(t.watch_full[:, 1])), ROUNDING * (az @ np.abs(t.watch_full[:, 2]))
-        g0, gd0 = g[:, 0, 0], gd[:, 0, 0]
+        g_tol, gd_tol = ROUNDING * (az @ np.abs(t.watch_full[:, 1::2])), ROUNDING * (az @ np.abs(t.watch_full[:, 2::2]))
+        g0, gd0 = g[:, :, 0], gd[:, :, 0]  # (m, events)
         at_once = (g0 < -g_tol) | ((np.abs(g0) <= g_tol) & (gd0 < -gd_tol))
         boundary = ~at_once & (g0 <= g_tol)
-        nonpositive[boundary, 0, 0] = False
+        nonpositive[:, :, 0][boundary] = False
     dip = (gd[:, :, :-1] < 0.0) & (gd[:, :, 1:] > 0.0)  # the rate turning from falling to rising
     if not (nonpositive.any() or dip.any() or (at_once is not None and at_once.any())):
-        return error_sq, z1, status, _Piece(hz, base, empty, empty, empty, empty)  # the common case: clean
+        return error_sq, z1, status, _Piece(hz, base, empty, empty, empty, empty, _NO_EVENT)  # the common case
     live = tau > 0.0
+    rows = np.arange(m)
+    n_ev, n_pts = g.shape[1], g.shape[2]
     # The first point where some event function is <= 0 ...
     down = np.any(nonpositive, axis=1)
-    first_down = np.where(down.any(axis=1), np.argmax(down, axis=1), g.shape[2])
+    first_down = np.where(down.any(axis=1), np.argmax(down, axis=1), n_pts)
     # ... and the first stretch between two points where a dip could touch zero
     # unseen: how low g can get there is bounded.
-    first_dip = np.full(m, g.shape[2])
+    first_dip = np.full(m, n_pts)
     if dip.any():
         dt = np.diff(times, axis=1)[:, None, :]
         low = np.minimum(g[:, :, :-1], g[:, :, 1:]) - dt * np.maximum(-gd[:, :, :-1], gd[:, :, 1:])
         risky = np.any(dip & (low <= 0.0), axis=1)
-        first_dip = np.where(risky.any(axis=1), np.argmax(risky, axis=1) + 1, g.shape[2])
-    n_pts = g.shape[2]
-    crossed = live & (first_down < n_pts) & (first_down <= first_dip) & (first_down > 0)
-    if len(t.events) > 1:
-        crossed &= False  # which event comes first is the plant's to find
+        first_dip = np.where(risky.any(axis=1), np.argmax(risky, axis=1) + 1, n_pts)
+    k = np.minimum(first_down, n_pts - 1)
+    # Which event is down there: one alone, or the plant decides which comes first.
+    down_at_k = nonpositive[rows, :, k]  # (m, events)
+    event = np.argmax(down_at_k, axis=1)
+    crossed = live & (first_down < n_pts) & (first_down > 0)
+    if n_ev == 1:
+        crossed &= first_down <= first_dip
+    else:  # another event's dip in the same stretch could come first
+        crossed &= (first_down < first_dip) & (np.count_nonzero(down_at_k, axis=1) == 1)
     status[live & ((first_down < n_pts) | (first_dip < n_pts))] = _UNSURE
     status[crossed] = _CROSSED
     status[live & (first_down == 0)] = _UNSURE  # at its own boundary already
     if at_once is not None and boundary is not None:
-        status[live & boundary & (first_down == 1)] = _UNSURE  # caught, and out again by the next point
-        status[live & at_once] = _AT_ONCE
-    k = np.minimum(first_down, n_pts - 1)
-    rows = np.arange(m)
+        status[live & (boundary & nonpositive[:, :, 1]).any(axis=1)] = _UNSURE  # caught, out by the next point
+        once = at_once.any(axis=1)
+        status[live & once] = _AT_ONCE
+        status[live & (np.count_nonzero(at_once, axis=1) > 1)] = _UNSURE  # two at once: the plant's
+        event = np.where(once, np.argmax(at_once, axis=1), event)
     km = np.maximum(k - 1, 0)
-    return error_sq, z1, status, _Piece(hz, base, times[rows, km], times[rows, k], g[rows, 0, km], g[rows, 0, k])
+    return error_sq, z1, status, _Piece(hz, base, times[rows, km], times[rows, k], g[rows, event, km],
+                                        g[rows, event, k], event)
 
 
 __all__ = ["BatchPrediction", "predict_periods", "threshold_on_times"]

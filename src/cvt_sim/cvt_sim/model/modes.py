@@ -12,9 +12,12 @@ spring deflection delta = theta2 - theta3 picks the mode: > 0 the ratchet
 holds (HELD), < 0 the over-running clutch drives the flywheel (RELEASED),
 0 the intermediate shaft freewheels with the output (FREE). The paper's
 generative FREE and regenerative FREE are the same physics, so there are
-five distinct modes for MODEL.md's six rows. A sixth, STALLED, is what the
-same ratchet rule gives when the clutch is held on after the flywheel has
-been drained to rest: the flywheel cannot turn backwards either.
+five distinct modes for MODEL.md's six rows. Two more are what the same
+ratchet rule gives when the flywheel is drained to rest while coupled to the
+intermediate shaft: by the clutch held on (STALLED), or by the over-running
+clutch with the brake off (CAUGHT, where the damper drags the flywheel
+towards a car rolling backwards). The ratchet then holds shaft and flywheel:
+neither turns backwards.
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ class Mode(enum.IntEnum):
     BRAKED = 3    # brake on: omega2 = 0
     RELEASED = 4  # brake off, delta < 0: over-running clutch, omega2 = omega1
     STALLED = 5   # clutch on, flywheel drained to rest: the ratchet holds shaft and flywheel, omega1 = omega2 = 0
+    CAUGHT = 6    # brake off, delta < 0, flywheel drained to rest: held as STALLED, through the over-running clutch
 
 
 class Dynamics(enum.Enum):
@@ -60,7 +64,7 @@ class Dynamics(enum.Enum):
     ON = "on"      # omega2 = omega1
     OFF = "off"    # omega2 = 0
     FREE = "free"  # omega2 = omega3, delta constant
-    STALL = "stall"  # omega1 = omega2 = 0 held by the ratchet through the engaged clutch
+    STALL = "stall"  # omega1 = omega2 = 0 held by the ratchet through the clutch or the over-running clutch
 
 
 MODE_DYNAMICS: dict[Mode, Dynamics] = {
@@ -70,6 +74,7 @@ MODE_DYNAMICS: dict[Mode, Dynamics] = {
     Mode.BRAKED: Dynamics.OFF,
     Mode.FREE: Dynamics.FREE,
     Mode.STALLED: Dynamics.STALL,
+    Mode.CAUGHT: Dynamics.STALL,
 }
 
 

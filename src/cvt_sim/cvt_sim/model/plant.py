@@ -1,4 +1,4 @@
-"""The switch-mode CVT plant: exact hybrid simulation of the five modes.
+"""The switch-mode CVT plant: exact hybrid simulation of its modes (:class:`.modes.Mode`).
 
 :class:`Plant` advances simulated time exactly. Between breakpoints the
 mode is linear time invariant and its exact solution is known in closed
@@ -10,7 +10,10 @@ form (:mod:`.propagator`); breakpoints are
   (:mod:`.events`): ratchet release (HELD -> FREE, delta reaches 0),
   ratchet lock (FREE -> HELD, the output would turn backwards),
   over-running clutch release (RELEASED -> FREE) and engagement
-  (FREE -> RELEASED, the output would overtake the flywheel).
+  (FREE -> RELEASED, the output would overtake the flywheel), and the
+  flywheel drained to rest while coupled to the shaft, caught by the ratchet
+  (ENGAGED -> STALLED, RELEASED -> CAUGHT) and let go (back, where the
+  mode's dynamics would turn it forwards again).
 
 Samples are exact states at any requested times. Each period closes with a
 :class:`PeriodReport` of exact integrals (spring torque, its square,
@@ -41,6 +44,8 @@ __all__ = ["AdvanceResult", "ModeChange", "PeriodReport", "Plant", "Samples", "s
 
 # Longest exactly propagated piece; longer spans are chained (keeps t^j terms small).
 MAX_SEGMENT = 1.0
+# Modes that hold the flywheel at rest against the ratchet (omega1 = 0 exactly).
+_AT_REST = (Mode.STALLED, Mode.CAUGHT)
 # State events in a row at one instant (within 1e-12 s) before the plant
 # declares Zeno chattering; a ratchet rattling at a high but finite rate
 # (an undamped stiff spring) is physics and runs on.
@@ -374,7 +379,7 @@ class Plant:
     def _settle(self, actuator_on: bool) -> Mode:
         """The mode the state is in, with the state snapped to what that mode holds exactly.
 
-        A flywheel at rest against the ratchet is at exactly 0 rad/s (STALLED);
+        A flywheel at rest against the ratchet is at exactly 0 rad/s (STALLED, CAUGHT);
         delta is exactly 0 in FREE.
         """
         if actuator_on:
@@ -389,6 +394,9 @@ class Plant:
         if d > tol:
             return Mode.HELD
         if d < -tol:
+            if self.state[W1] <= 0.0 and self._lock_torque() >= 0.0:
+                self.state[W1] = 0.0
+                return Mode.CAUGHT  # the over-running clutch holds a flywheel at rest to the shaft
             return Mode.RELEASED
         self.state[TH2] = self.state[TH3]
         return Mode.FREE
@@ -554,7 +562,7 @@ class Plant:
         """Move to the piece's end; at a state event, into the event's mode."""
         self.state = piece.z_end.copy()
         self.offset = off_end
-        if self.mode is Mode.STALLED:
+        if self.mode in _AT_REST:
             self.state[W1] = 0.0  # held at rest exactly (the basis sum rounds)
         event = piece.event
         if event is None:
@@ -568,6 +576,6 @@ class Plant:
                                f"t = {self.time!r} s in mode {self.mode.name}")
         if event.target is Mode.FREE or self.mode is Mode.FREE:
             self.state[TH2] = self.state[TH3]  # FREE holds delta = 0 exactly
-        if event.target is Mode.STALLED:
+        if event.target in _AT_REST:
             self.state[W1] = 0.0  # at rest against the ratchet
         self._set_mode(event.target, event.cause)

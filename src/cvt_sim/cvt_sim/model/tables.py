@@ -69,7 +69,11 @@ def build_tables(p: Parameters) -> dict[Mode, ModeTables]:
         Mode.ENGAGED: [("flywheel_stall", e[W1], Mode.STALLED)],
         Mode.STALLED: [("flywheel_unstall", c_lock, Mode.ENGAGED)],
         Mode.HELD: [("ratchet_release", c_delta, Mode.FREE)],
-        Mode.RELEASED: [("overrun_release", -c_delta, Mode.FREE)],
+        # The flywheel drained to rest (the damper dragging it towards a car rolling backwards):
+        # the ratchet catches it through the over-running clutch, until RELEASED's dynamics would
+        # turn it forwards again (the lock torque, as STALLED's) or the spring unwinds.
+        Mode.RELEASED: [("overrun_release", -c_delta, Mode.FREE), ("flywheel_stall", e[W1], Mode.CAUGHT)],
+        Mode.CAUGHT: [("flywheel_unstall", c_lock, Mode.RELEASED), ("overrun_release", -c_delta, Mode.FREE)],
         Mode.FREE: [("ratchet_lock", e[W3], Mode.HELD),
                     ("overrun_engage", e[W1] - e[W3], Mode.RELEASED)],
     }

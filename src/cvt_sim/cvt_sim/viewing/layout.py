@@ -16,7 +16,7 @@ from typing import Any
 
 LAYOUT_FILE = Path(__file__).with_name("foxglove_layout.json")
 
-MODES = ("ENGAGED", "HELD", "FREE", "BRAKED", "RELEASED", "STALLED")  # cvt_sim.model.modes.Mode
+MODES = ("ENGAGED", "HELD", "FREE", "BRAKED", "RELEASED", "STALLED", "CAUGHT")  # cvt_sim.model.modes.Mode
 
 
 def build() -> Any:
@@ -38,7 +38,7 @@ def build() -> Any:
                   ("/cvt/state.spring_input_speed", "spring input"),
                   ("/cvt/state.output_speed", "output"))
     charge = plot("flywheel state of charge [-]", ("/cvt/state.flywheel_state_of_charge", "state of charge"))
-    mode = fl.StateTransitionsPanel(title="mode (0 engaged, 1 held, 2 free, 3 braked, 4 released, 5 stalled)",
+    mode = fl.StateTransitionsPanel(title="mode (0 engaged, 1 held, 2 free, 3 braked, 4 released, 5 stalled, 6 caught)",
                                     config=fl.StateTransitionsConfig(paths=[
                                         fl.StateTransitionsSeries(value="/cvt/state.mode", label="mode")]))
     diagnostics = fl.DiagnosticsSummaryPanel(title="diagnostics",
