@@ -11,7 +11,7 @@ import pytest
 from cvt_sim.model import Parameters, Plant, PwmCommand
 from cvt_sim.model.batch import predict_periods
 from cvt_sim.model.control import batch_squares, minimize_on_grid, minimize_on_grids, optimal_on_time
-from cvt_sim.model.modes import N_STATE, Actuator
+from cvt_sim.model.modes import N_STATE, Actuator, Mode
 
 MACHINES = {"paper": {}, "light damper": {"damping_rate": 0.9162}}
 
@@ -218,7 +218,7 @@ def test_a_pulse_that_drains_the_flywheel_to_rest_is_predicted(machine: str) -> 
 @pytest.mark.parametrize("actuator", [Actuator.CLUTCH, Actuator.BRAKE])
 def test_a_flywheel_caught_by_the_ratchet_in_the_rest_of_a_period_is_predicted(actuator: Actuator) -> None:
     # A car rolling back under a heavy load, the spring wound backwards, a nearly empty flywheel:
-    # after the pulse, RELEASED drains the flywheel to rest (-> CAUGHT), the car unwinds the
+    # after the pulse, RELEASED drains the flywheel to rest (-> RELEASED_AT_REST), the car unwinds the
     # spring (-> FREE) and the ratchet takes it (-> HELD), all within the period.
     params = Parameters().replace(load_torque=2103.68)
     plant = Plant(params, PwmCommand(period=0.05))
@@ -228,12 +228,34 @@ def test_a_flywheel_caught_by_the_ratchet_in_the_rest_of_a_period_is_predicted(a
     caught = 0
     for i, u in enumerate(ons.tolist()):
         cmd = PwmCommand(actuator, u, 0.05, -200.0)
-        caught += "CAUGHT" in [c.mode.name for c in plant.clone().run_periods([cmd]).mode_changes]
+        caught += "RELEASED_AT_REST" in [c.mode.name for c in plant.clone().run_periods([cmd]).mode_changes]
         assert b.exact[i], u
         err, state = _sequential(plant, cmd)
         assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
         assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-11, atol=1e-12)
     assert caught >= 4, "the ratchet catches the flywheel after the short pulses"
+
+
+@pytest.mark.parametrize("actuator", [Actuator.CLUTCH, Actuator.BRAKE])
+def test_a_flywheel_run_down_by_a_drag_is_predicted(actuator: Actuator) -> None:
+    # Tin < 0 on a slow flywheel: it stops in the pulse (STALLED, BRAKED_AT_REST) or after it
+    # (HELD_AT_REST), and the over-running clutch holds it at rest with the shaft.
+    params = Parameters().replace(input_torque=-10.0, load_torque=50.0)
+    plant = Plant(params, PwmCommand(period=0.05))
+    plant.set_state(np.array([0.0, 0.0, 0.5, 2.0, 0.3]))
+    ons = np.array([0.0, 0.001, 0.01, 0.03, 0.05])
+    b = predict_periods(plant.tables, plant.augmented_state(), actuator, ons, 0.05, 100.0)
+    at_rest = 0
+    for i, u in enumerate(ons.tolist()):
+        cmd = PwmCommand(actuator, u, 0.05, 100.0)
+        modes = [c.mode for c in plant.clone().run_periods([cmd]).mode_changes]
+        at_rest += Mode.HELD_AT_REST in modes or Mode.BRAKED_AT_REST in modes
+        assert b.exact[i], u
+        err, state = _sequential(plant, cmd)
+        assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
+        assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-11, atol=1e-12)
+        assert b.end[i, 2] >= 0.0
+    assert at_rest >= 4
 
 
 @pytest.mark.parametrize(("name", "f", "x_min"), [

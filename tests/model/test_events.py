@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from scipy.optimize import brentq
 
 from cvt_sim.model import Actuator, Mode, Parameters, Plant, PwmCommand
@@ -109,21 +110,21 @@ def _root(dyn_name: str, params: Parameters, z0: np.ndarray, row: np.ndarray, t_
 def test_a_flywheel_dragged_towards_a_car_rolling_back_is_caught_by_the_ratchet() -> None:
     # Brake off, spring wound backwards (RELEASED), a nearly empty flywheel and a heavy load
     # rolling the car back: the damper drags the flywheel towards the output until it stops.
-    # The ratchet holds it there through the over-running clutch (CAUGHT); it never turns backwards.
+    # The ratchet holds it there through the over-running clutch (RELEASED_AT_REST); it never turns backwards.
     tout = 2103.68
     x0 = [0.0, 0.0, 22.03, 0.0, -0.1566]
     plant = _plant(x0, tout)
     assert plant.mode is Mode.RELEASED
     r0 = plant.ledger.residual(plant.stored())
     res = plant.advance_to(0.15, np.linspace(0.0, 0.15, 1501))
-    caught = [c for c in res.mode_changes if c.mode is Mode.CAUGHT]
+    caught = [c for c in res.mode_changes if c.mode is Mode.RELEASED_AT_REST]
     assert caught and caught[0].cause == "flywheel_stall" and caught[0].previous is Mode.RELEASED
     z0 = np.array([*x0, 0.0, tout])
     w1 = np.eye(7)[2]
     assert abs(caught[0].time - _root("ON", P.replace(load_torque=tout), z0, w1, 0.1)) < 1e-9
     s = res.samples
     assert np.all(s.state[:, 2] >= 0.0), "the flywheel turned backwards"
-    held = s.mode == int(Mode.CAUGHT)
+    held = s.mode == int(Mode.RELEASED_AT_REST)
     assert held.any() and np.all(s.state[held, 2] == 0.0) and np.all(s.omega2[held] == 0.0)
     # The car rolls on back, unwinding the spring: the over-running clutch lets go (FREE), and
     # the ratchet takes the spring's input (HELD).
@@ -142,12 +143,45 @@ def test_a_caught_flywheel_is_let_go_where_the_spring_would_turn_it_forwards() -
     plant.reset(PwmCommand(Actuator.NONE, 0.0, 10.0))
     x0 = [0.0, 0.0, 0.0, -1.2, -0.5]
     plant.set_state(np.array(x0))
-    assert plant.mode is Mode.CAUGHT
+    assert plant.mode is Mode.RELEASED_AT_REST
     res = plant.advance_to(0.1)
     let_go = [c for c in res.mode_changes if c.cause == "flywheel_unstall"]
-    assert let_go and let_go[0].previous is Mode.CAUGHT and let_go[0].mode is Mode.RELEASED
+    assert let_go and let_go[0].previous is Mode.RELEASED_AT_REST and let_go[0].mode is Mode.RELEASED
     k, b = params.spring_rate, params.damping_rate
     lock = np.array([0.0, -k, 0.0, -b, k, -1.0, 0.0])
     z0 = np.array([*x0, 0.0, -2000.0])
     assert abs(let_go[0].time - _root("STALL", params, z0, lock, 0.1)) < 1e-9
     assert plant.mode is Mode.RELEASED and plant.state[2] > 0.0
+
+
+@pytest.mark.parametrize(("start", "actuator", "held_in"), [
+    ([0.0, 0.0, 0.1, 0.0, 0.2], Actuator.NONE, Mode.HELD_AT_REST),      # spring wound: the ratchet holds the shaft
+    ([0.0, 0.0, 0.1, 1.0, 0.5], Actuator.BRAKE, Mode.BRAKED_AT_REST),   # the brake holds it
+    ([0.0, 0.0, 0.1, 0.0, 0.0], Actuator.NONE, Mode.RELEASED_AT_REST),  # FREE: the flywheel meets the shaft first
+])
+def test_a_drag_runs_a_flywheel_left_to_itself_down_to_rest_and_no_further(
+        start: list[float], actuator: Actuator, held_in: Mode) -> None:
+    # Tin < 0 (a drag on the flywheel) with the clutch open: the flywheel slows at Tin / I1 until
+    # it would turn slower than the shaft, which the over-running clutch does not let it: held
+    # there at rest with the shaft (which the ratchet or the brake holds).
+    tin = -10.0
+    params = P.replace(input_torque=tin, load_torque=0.0)
+    plant = Plant(params)
+    plant.reset(PwmCommand(actuator, 10.0 if actuator is Actuator.BRAKE else 0.0, 10.0))
+    plant.set_state(np.array(start))
+    r0 = plant.ledger.residual(plant.stored())
+    res = plant.advance_to(0.05, np.linspace(0.0, 0.05, 501))
+    stop = [c for c in res.mode_changes if c.mode is held_in]
+    assert stop and stop[0].cause == "flywheel_stall"
+    assert abs(stop[0].time - start[2] * I1 / -tin) < 1e-12
+    s = res.samples
+    assert np.all(s.state[:, 2] >= 0.0), "the flywheel turned backwards"
+    assert np.all(s.state[s.time > stop[0].time + 1e-9, 2] == 0.0)
+    assert plant.mode is held_in
+    stored = plant.stored()
+    assert abs(plant.ledger.residual(stored) - r0) <= 1e-9 * (abs(stored.total) + plant.ledger.dissipated + 1.0)
+    # Driven forwards again (Tin > 0), it turns: out of the hold at once.
+    plant.set_torques(input_torque=5.0)
+    assert plant.mode not in (Mode.HELD_AT_REST, Mode.BRAKED_AT_REST)
+    plant.advance_to(0.06)
+    assert plant.state[2] > 0.0

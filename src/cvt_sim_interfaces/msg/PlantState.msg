@@ -6,7 +6,9 @@ uint8 MODE_FREE=2       # switches off, delta = 0: the spring input turns with t
 uint8 MODE_BRAKED=3     # brake on: spring input held
 uint8 MODE_RELEASED=4   # brake off, delta < 0: the over-running clutch drives the flywheel
 uint8 MODE_STALLED=5    # clutch on with the flywheel at rest against the ratchet
-uint8 MODE_CAUGHT=6     # brake off, delta < 0, the flywheel at rest: the ratchet holds it through the over-running clutch
+uint8 MODE_RELEASED_AT_REST=6  # brake off, delta < 0, the flywheel at rest: the ratchet holds it and the spring input
+uint8 MODE_HELD_AT_REST=7      # switches off, delta > 0, a drag (Tin < 0) on a flywheel at rest: held with the spring input
+uint8 MODE_BRAKED_AT_REST=8    # brake on, a drag (Tin < 0) on a flywheel at rest: held with the spring input
 
 uint8 SIM_RUNNING=0        # sim_state: lockstep runs freely (always, in real time)
 uint8 SIM_PAUSED=1         # /cvt/sim_control paused it

@@ -9,12 +9,13 @@ RELEASED, or FREE where the spring is unwound) for the rest of the period,
 each piece's ∫(y - r)² by the propagator's Gauss rule and its end state from
 one basis evaluation.
 
-The pulse may meet its mode's one state event, the flywheel drained to rest
-(ENGAGED -> STALLED), and the event's mode runs the rest of it. The rest of
-the period is followed event to event, up to MAX_PIECES pieces: the ratchet
-or the over-running clutch letting go (HELD or RELEASED -> FREE), the
-flywheel drained to rest in RELEASED and caught by the ratchet (-> CAUGHT,
-and out of it again), and in FREE, where both speeds change at constant
+The pulse may meet its mode's one state event, the flywheel run down to
+rest (ENGAGED -> STALLED; under a drag Tin < 0, BRAKED -> BRAKED_AT_REST),
+and the event's mode runs the rest of it. The rest of the period is followed
+event to event, up to MAX_PIECES pieces: the ratchet or the over-running
+clutch letting go (HELD or RELEASED -> FREE), the flywheel run down to rest
+and held there (RELEASED -> RELEASED_AT_REST, under a drag HELD ->
+HELD_AT_REST, and out again), and in FREE, where both speeds change at constant
 rates, the car stopping against the ratchet (FREE -> HELD) or the flywheel
 catching the shaft up (-> RELEASED), each located on its line. Other
 instants are located by Newton's method on the exact solution (in a mode of
@@ -40,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .events import AT_ONE_INSTANT, ROUNDING
-from .modes import N_AUG, TH2, TH3, W1, Actuator, FloatArray, Mode
+from .modes import AT_REST, N_AUG, TH2, TH3, TIN, W1, Actuator, FloatArray, Mode
 from .propagator import ModePropagator
 from .tables import ROW_Y, ROW_YD, ModeTables
 
@@ -108,28 +109,31 @@ def predict_periods(tables: Mapping[Mode, ModeTables], start: FloatArray, actuat
 def _off_modes(tables: Mapping[Mode, ModeTables], z: FloatArray, delta: FloatArray,
                tol: FloatArray) -> Mode | IntArray:
     """The mode the switch-off leaves each candidate (states z) in, as the plant settles it: from
-    the spring deflection, and CAUGHT for RELEASED with the flywheel at rest and the ratchet's lock
-    torque >= 0. One Mode where all share it (the common case), else one int per candidate."""
+    the spring deflection, and held at rest where the flywheel is at rest and would turn backwards
+    (RELEASED: the ratchet's lock torque >= 0; HELD: Tin < 0). One Mode where all share it (the
+    common case), else one int per candidate."""
     held = delta > tol
-    if held.all():
+    stopped = z[:, W1] <= 0.0
+    if held.all() and not stopped.any():
         return Mode.HELD
     released = delta < -tol
-    caught = released & (z[:, W1] <= 0.0)
+    caught = released & stopped
     if caught.any():
-        caught &= z @ tables[Mode.CAUGHT].watch_full[:, 1] >= 0.0  # CAUGHT's first event: the lock torque
+        caught &= z @ tables[Mode.RELEASED_AT_REST].watch_full[:, 1] >= 0.0  # its first event: the lock torque
     if released.all() and not caught.any():
         return Mode.RELEASED
     modes = np.where(held, int(Mode.HELD), np.where(released, int(Mode.RELEASED), _FREE))
-    modes[caught] = _CAUGHT
+    modes[caught] = _RELEASED_AT_REST
+    modes[held & stopped & (z[:, TIN] < 0.0)] = _HELD_AT_REST
     return modes
 
 
 def _snap(mode: Mode, z: FloatArray) -> None:
     """What the plant makes exact in ``mode`` (states z, in place): delta = 0 in FREE, omega1 = 0
-    where the ratchet holds the flywheel at rest (STALLED, CAUGHT)."""
+    where the flywheel is held at rest (modes.AT_REST)."""
     if mode is Mode.FREE:
         z[:, TH2] = z[:, TH3]
-    elif mode in (Mode.STALLED, Mode.CAUGHT):
+    elif mode in AT_REST:
         z[:, W1] = 0.0
 
 
@@ -138,7 +142,7 @@ def _snap_each(modes: IntArray, z: FloatArray) -> None:
     free = modes == _FREE
     if free.any():
         z[free, TH2] = z[free, TH3]
-    at_rest = (modes == _STALLED) | (modes == _CAUGHT)
+    at_rest = modes >= _STALLED  # the at-rest modes are numbered last (modes.AT_REST)
     if at_rest.any():
         z[at_rest, W1] = 0.0
 
@@ -146,7 +150,8 @@ def _snap_each(modes: IntArray, z: FloatArray) -> None:
 def _event_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, tau: FloatArray,
                  reference: float) -> tuple[FloatArray, FloatArray, BoolArray]:
     """A pulse: ``mode`` (ENGAGED or BRAKED) for tau, and where its one event comes first, the
-    mode it leads to after it (ENGAGED -> STALLED: the flywheel drained to rest in the pulse)."""
+    mode it leads to after it (the flywheel run down to rest in the pulse: ENGAGED -> STALLED,
+    and under a drag BRAKED -> BRAKED_AT_REST)."""
     t = tables[mode]
     error_sq, z1, status, te, _ = _step(t, z0, tau, reference)
     ok = status == _CLEAN
@@ -155,8 +160,7 @@ def _event_piece(tables: Mapping[Mode, ModeTables], mode: Mode, z0: FloatArray, 
         return error_sq, z1, ok
     target = t.events[0].target  # a pulse's mode has one event
     e2, z2, bad2, _ = _piece(tables[target], z1[crossing], tau[crossing] - te[crossing], reference)
-    if target is Mode.STALLED:
-        _snap(target, z2)  # the plant holds the flywheel at rest exactly through the piece
+    _snap(target, z2)  # the plant holds the flywheel at rest exactly through the piece
     error_sq[crossing] += e2
     z1[crossing] = z2
     ok[crossing] = bad2 == _CLEAN
@@ -262,10 +266,10 @@ def _free_step(t: ModeTables, z0: FloatArray, tau: FloatArray,
 def _chain(tables: Mapping[Mode, ModeTables], modes: Mode | IntArray, z0: FloatArray, tau: FloatArray,
            reference: float) -> tuple[FloatArray, FloatArray, BoolArray]:
     """Switches off for tau [s] from states z0 (m, N_AUG, changed in place), in ``modes`` (HELD,
-    RELEASED, FREE or CAUGHT: one for all, or an int each), through the state events that follow, up to
-    MAX_PIECES pieces: ∫(y - r)², end states, exact. Not exact: a chain longer than that, a
-    piece the batch cannot judge (:func:`_piece`), or two events at one instant in a row, where
-    the plant's chatter dwell would hold the mode."""
+    RELEASED, FREE, or one of those holding the flywheel at rest: one for all, or an int each),
+    through the state events that follow, up to MAX_PIECES pieces: ∫(y - r)², end states, exact.
+    Not exact: a chain longer than that, a piece the batch cannot judge (:func:`_piece`), or two
+    events at one instant in a row, where the plant's chatter dwell would hold the mode."""
     m = z0.shape[0]
     ready: dict[int, _Step] = {}
     if isinstance(modes, Mode):
@@ -318,8 +322,9 @@ def _chain(tables: Mapping[Mode, ModeTables], modes: Mode | IntArray, z0: FloatA
 
 _Step = tuple[FloatArray, FloatArray, IntArray, FloatArray, IntArray]
 _MODES = {int(mode): mode for mode in Mode}
-_FREE, _STALLED, _CAUGHT = int(Mode.FREE), int(Mode.STALLED), int(Mode.CAUGHT)
-_OFF_MODES = (int(Mode.HELD), int(Mode.RELEASED), _FREE, _CAUGHT)  # the switches-off modes
+_FREE, _STALLED = int(Mode.FREE), int(Mode.STALLED)
+_RELEASED_AT_REST, _HELD_AT_REST = int(Mode.RELEASED_AT_REST), int(Mode.HELD_AT_REST)
+_OFF_MODES = (int(Mode.HELD), int(Mode.RELEASED), _FREE, _RELEASED_AT_REST, _HELD_AT_REST)  # switches off
 
 
 def _one_piece(tables: Mapping[Mode, ModeTables], mode: int, z: FloatArray, tau: FloatArray, reference: float, *,

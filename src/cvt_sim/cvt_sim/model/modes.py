@@ -12,12 +12,16 @@ spring deflection delta = theta2 - theta3 picks the mode: > 0 the ratchet
 holds (HELD), < 0 the over-running clutch drives the flywheel (RELEASED),
 0 the intermediate shaft freewheels with the output (FREE). The paper's
 generative FREE and regenerative FREE are the same physics, so there are
-five distinct modes for MODEL.md's six rows. Two more are what the same
-ratchet rule gives when the flywheel is drained to rest while coupled to the
-intermediate shaft: by the clutch held on (STALLED), or by the over-running
-clutch with the brake off (CAUGHT, where the damper drags the flywheel
-towards a car rolling backwards). The ratchet then holds shaft and flywheel:
-neither turns backwards.
+five distinct modes for MODEL.md's six rows.
+
+The rest follow from the same one-way devices where the flywheel would turn
+backwards. The ratchet then holds it at rest with the intermediate shaft,
+through the clutch held on (STALLED: a pulse drained it) or through the
+over-running clutch, which couples a flywheel slower than the shaft: with
+the brake off and delta < 0 (RELEASED_AT_REST: the damper drags the
+flywheel towards a car rolling backwards), and, under a drag on the
+flywheel (Tin < 0), with the shaft held by the ratchet (HELD_AT_REST) or by
+the brake (BRAKED_AT_REST). Those four hold omega1 = omega2 = 0 exactly.
 """
 
 from __future__ import annotations
@@ -55,7 +59,15 @@ class Mode(enum.IntEnum):
     BRAKED = 3    # brake on: omega2 = 0
     RELEASED = 4  # brake off, delta < 0: over-running clutch, omega2 = omega1
     STALLED = 5   # clutch on, flywheel drained to rest: the ratchet holds shaft and flywheel, omega1 = omega2 = 0
-    CAUGHT = 6    # brake off, delta < 0, flywheel drained to rest: held as STALLED, through the over-running clutch
+    # The flywheel at rest, held through the over-running clutch (omega1 = omega2 = 0):
+    RELEASED_AT_REST = 6  # brake off, delta < 0, the ratchet holding shaft and flywheel
+    HELD_AT_REST = 7      # clutch off, delta > 0, Tin < 0: the ratchet holds the shaft, and the flywheel with it
+    BRAKED_AT_REST = 8    # brake on, Tin < 0: the brake holds the shaft, and the flywheel with it
+
+
+# The modes that hold the flywheel at rest (omega1 = 0 exactly); numbered after the others.
+AT_REST = frozenset({Mode.STALLED, Mode.RELEASED_AT_REST, Mode.HELD_AT_REST, Mode.BRAKED_AT_REST})
+assert AT_REST == {m for m in Mode if m >= Mode.STALLED}
 
 
 class Dynamics(enum.Enum):
@@ -64,7 +76,7 @@ class Dynamics(enum.Enum):
     ON = "on"      # omega2 = omega1
     OFF = "off"    # omega2 = 0
     FREE = "free"  # omega2 = omega3, delta constant
-    STALL = "stall"  # omega1 = omega2 = 0 held by the ratchet through the clutch or the over-running clutch
+    STALL = "stall"  # as OFF, with the flywheel held at rest (omega1 = omega2 = 0)
 
 
 MODE_DYNAMICS: dict[Mode, Dynamics] = {
@@ -74,7 +86,9 @@ MODE_DYNAMICS: dict[Mode, Dynamics] = {
     Mode.BRAKED: Dynamics.OFF,
     Mode.FREE: Dynamics.FREE,
     Mode.STALLED: Dynamics.STALL,
-    Mode.CAUGHT: Dynamics.STALL,
+    Mode.RELEASED_AT_REST: Dynamics.STALL,
+    Mode.HELD_AT_REST: Dynamics.STALL,
+    Mode.BRAKED_AT_REST: Dynamics.STALL,
 }
 
 
@@ -106,7 +120,7 @@ def system_matrix(dyn: Dynamics, p: Parameters) -> FloatArray:
         # I1 w1' = Tin; I3 w3' = k(th2 - th3) - b w3 - Tout; th2' = 0
         m[W3, [TH3, W3, TH2]] = [-k / i3, -b / i3, k / i3]
     elif dyn is Dynamics.STALL:
-        # As OFF, and the ratchet also holds the clutched flywheel: w1' = 0.
+        # As OFF, with the flywheel held at rest: w1' = 0.
         m[W1, TIN] = 0.0
         m[W3, [TH3, W3, TH2]] = [-k / i3, -b / i3, k / i3]
     else:

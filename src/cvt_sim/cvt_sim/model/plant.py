@@ -11,9 +11,10 @@ form (:mod:`.propagator`); breakpoints are
   ratchet lock (FREE -> HELD, the output would turn backwards),
   over-running clutch release (RELEASED -> FREE) and engagement
   (FREE -> RELEASED, the output would overtake the flywheel), and the
-  flywheel drained to rest while coupled to the shaft, caught by the ratchet
-  (ENGAGED -> STALLED, RELEASED -> CAUGHT) and let go (back, where the
-  mode's dynamics would turn it forwards again).
+  flywheel run down to rest where it would turn backwards, held there by the
+  ratchet with the shaft (ENGAGED -> STALLED, RELEASED -> RELEASED_AT_REST,
+  and under a drag Tin < 0, HELD -> HELD_AT_REST, BRAKED -> BRAKED_AT_REST),
+  and let go where the coupled mode's dynamics would turn it forwards again.
 
 Samples are exact states at any requested times. Each period closes with a
 :class:`PeriodReport` of exact integrals (spring torque, its square,
@@ -34,7 +35,7 @@ from . import roadload, speculative
 from .commands import PwmCommand
 from .energy import EnergyLedger, StoredEnergy, stored_energy
 from .events import AT_ONE_INSTANT, ROUNDING, extrema, first_crossing, scan_grid
-from .modes import N_AUG, N_STATE, TH1, TH2, TH3, TIN, TOUT, W1, W3, Actuator, FloatArray, Mode
+from .modes import AT_REST, N_AUG, N_STATE, TH1, TH2, TH3, TIN, TOUT, W1, W3, Actuator, FloatArray, Mode
 from .params import FIELD_BY_NAME, Parameters
 from .report import ModeChange, PeriodAccumulator, PeriodReport
 from .samples import Samples, SampleSink, sample_grid
@@ -44,8 +45,6 @@ __all__ = ["AdvanceResult", "ModeChange", "PeriodReport", "Plant", "Samples", "s
 
 # Longest exactly propagated piece; longer spans are chained (keeps t^j terms small).
 MAX_SEGMENT = 1.0
-# Modes that hold the flywheel at rest against the ratchet (omega1 = 0 exactly).
-_AT_REST = (Mode.STALLED, Mode.CAUGHT)
 # State events in a row at one instant (within 1e-12 s) before the plant
 # declares Zeno chattering; a ratchet rattling at a high but finite rate
 # (an undamped stiff spring) is physics and runs on.
@@ -94,7 +93,8 @@ class Plant:
     def __init__(self, params: Parameters | None = None, command: PwmCommand | None = None) -> None:
         self.params = params if params is not None else Parameters()
         self._zbuf = np.empty(N_AUG)
-        self.tables = build_tables(self.params)
+        self._table_sets = {False: build_tables(self.params)}
+        self.tables = self._table_sets[False]
         self.reset(command)
 
     def reset(self, command: PwmCommand | None = None) -> None:
@@ -106,6 +106,7 @@ class Plant:
             p.initial_output_speed, p.initial_spring_input_angle,
         ], dtype=float)
         self.input_torque = p.input_torque
+        self._pick_tables()
         self.load_torque = roadload.load_torque(p, float(self.state[W3]))
         self.command = command if command is not None else PwmCommand(period=p.pwm_period)
         self.pending: PwmCommand | None = None
@@ -177,8 +178,9 @@ class Plant:
     def set_parameters(self, params: Parameters) -> None:
         """Change physical parameters from now on; the state carries over."""
         before = self.stored().total
-        self.tables = build_tables(params)
+        self._table_sets = {False: build_tables(params)}
         self.params = params
+        self._pick_tables()
         # A new spring rate or inertia changes the stored energy at one instant.
         self.ledger.parameter_steps += self.stored().total - before
         self.mode = self._settle(self._actuator_on())
@@ -207,6 +209,7 @@ class Plant:
             self.load_torque = FIELD_BY_NAME["load_torque"].check(load_torque)
         if input_torque is not None:
             self.input_torque = FIELD_BY_NAME["input_torque"].check(input_torque)
+            self._pick_tables()
         if load_torque is not None or input_torque is not None:
             self.mode = self._settle(self._actuator_on())
 
@@ -283,7 +286,9 @@ class Plant:
         while i < len(commands):
             self.apply_at_boundary(commands[i])
             # Speculation assumes one load for the whole block: not with a road load.
-            fast = self.pending is None and skip == 0 and not self.params.road_load_active
+            # Nor a flywheel under a drag: its stop in HELD is not among the block's checks.
+            fast = self.pending is None and skip == 0 and not self.params.road_load_active \
+                and self.input_torque >= 0.0
             n = speculative.eligible(commands, i, block) if fast else 0
             if n > 1:
                 run = speculative.run_block(self.tables, self.params, self._block_start(), commands[i:i + n],
@@ -367,7 +372,22 @@ class Plant:
         return c.actuator is not Actuator.NONE and self.offset < c.on_time
 
     def _mode_is_actuated(self) -> bool:
-        return self.mode in (Mode.ENGAGED, Mode.BRAKED, Mode.STALLED)
+        return self.mode in (Mode.ENGAGED, Mode.BRAKED, Mode.STALLED, Mode.BRAKED_AT_REST)
+
+    def _pick_tables(self) -> None:
+        """The mode tables for Tin's sign: under a drag (Tin < 0) a flywheel left to itself runs
+        down, and its stop is watched (:func:`.tables.build_tables`)."""
+        drag = self.input_torque < 0.0
+        if drag not in self._table_sets:
+            self._table_sets[drag] = build_tables(self.params, flywheel_drag=drag, like=self._table_sets[False])
+        self.tables = self._table_sets[drag]
+
+    def _run_down(self) -> bool:
+        """A flywheel left to itself at rest that Tin < 0 would turn backwards (snapped to 0: held)."""
+        if self.state[W1] <= 0.0 and self.input_torque < 0.0:
+            self.state[W1] = 0.0
+            return True
+        return False
 
     def _lock_torque(self) -> float:
         p = self.params
@@ -379,12 +399,12 @@ class Plant:
     def _settle(self, actuator_on: bool) -> Mode:
         """The mode the state is in, with the state snapped to what that mode holds exactly.
 
-        A flywheel at rest against the ratchet is at exactly 0 rad/s (STALLED, CAUGHT);
-        delta is exactly 0 in FREE.
+        A flywheel held at rest is at exactly 0 rad/s (modes.AT_REST); delta is
+        exactly 0 in FREE.
         """
         if actuator_on:
             if self.command.actuator is Actuator.BRAKE:
-                return Mode.BRAKED
+                return Mode.BRAKED_AT_REST if self._run_down() else Mode.BRAKED
             if self.state[W1] <= 0.0 and self._lock_torque() >= 0.0:
                 self.state[W1] = 0.0
                 return Mode.STALLED  # clutching a flywheel at rest against the ratchet
@@ -392,11 +412,11 @@ class Plant:
         d = self._delta()
         tol = 1e-12 + 8 * np.finfo(float).eps * abs(float(self.state[TH3]))
         if d > tol:
-            return Mode.HELD
+            return Mode.HELD_AT_REST if self._run_down() else Mode.HELD
         if d < -tol:
             if self.state[W1] <= 0.0 and self._lock_torque() >= 0.0:
                 self.state[W1] = 0.0
-                return Mode.CAUGHT  # the over-running clutch holds a flywheel at rest to the shaft
+                return Mode.RELEASED_AT_REST  # the over-running clutch holds a flywheel at rest to the shaft
             return Mode.RELEASED
         self.state[TH2] = self.state[TH3]
         return Mode.FREE
@@ -562,7 +582,7 @@ class Plant:
         """Move to the piece's end; at a state event, into the event's mode."""
         self.state = piece.z_end.copy()
         self.offset = off_end
-        if self.mode in _AT_REST:
+        if self.mode in AT_REST:
             self.state[W1] = 0.0  # held at rest exactly (the basis sum rounds)
         event = piece.event
         if event is None:
@@ -576,6 +596,6 @@ class Plant:
                                f"t = {self.time!r} s in mode {self.mode.name}")
         if event.target is Mode.FREE or self.mode is Mode.FREE:
             self.state[TH2] = self.state[TH3]  # FREE holds delta = 0 exactly
-        if event.target in _AT_REST:
+        if event.target in AT_REST:
             self.state[W1] = 0.0  # at rest against the ratchet
         self._set_mode(event.target, event.cause)

@@ -57,9 +57,17 @@ class ModeTables:
             self.state_op = np.ascontiguousarray(per_row[:N_AUG].reshape(-1, self.op.shape[1]))
 
 
-def build_tables(p: Parameters) -> dict[Mode, ModeTables]:
-    """The tables of every mode for the parameters ``p`` (built once per parameter set)."""
-    props = {dyn: ModePropagator(system_matrix(dyn, p)) for dyn in Dynamics}
+def build_tables(p: Parameters, *, flywheel_drag: bool = False,
+                 like: dict[Mode, ModeTables] | None = None) -> dict[Mode, ModeTables]:
+    """The tables of every mode for the parameters ``p`` (built once per parameter set).
+
+    ``flywheel_drag``: the tables for Tin < 0, under which a flywheel left to itself
+    (HELD, BRAKED) runs down, and its stop is watched too. With Tin >= 0 it cannot
+    turn backwards there, so those tables leave the event out. ``like``: tables built
+    for ``p`` before, whose propagators are reused.
+    """
+    props = ({MODE_DYNAMICS[m]: t.prop for m, t in like.items()} if like is not None
+             else {dyn: ModePropagator(system_matrix(dyn, p)) for dyn in Dynamics})
     k = p.spring_rate
     e = np.eye(N_AUG)
     c_delta = e[TH2] - e[TH3]
@@ -72,11 +80,17 @@ def build_tables(p: Parameters) -> dict[Mode, ModeTables]:
         # The flywheel drained to rest (the damper dragging it towards a car rolling backwards):
         # the ratchet catches it through the over-running clutch, until RELEASED's dynamics would
         # turn it forwards again (the lock torque, as STALLED's) or the spring unwinds.
-        Mode.RELEASED: [("overrun_release", -c_delta, Mode.FREE), ("flywheel_stall", e[W1], Mode.CAUGHT)],
-        Mode.CAUGHT: [("flywheel_unstall", c_lock, Mode.RELEASED), ("overrun_release", -c_delta, Mode.FREE)],
+        Mode.RELEASED: [("overrun_release", -c_delta, Mode.FREE), ("flywheel_stall", e[W1], Mode.RELEASED_AT_REST)],
+        Mode.RELEASED_AT_REST: [("flywheel_unstall", c_lock, Mode.RELEASED), ("overrun_release", -c_delta, Mode.FREE)],
         Mode.FREE: [("ratchet_lock", e[W3], Mode.HELD),
                     ("overrun_engage", e[W1] - e[W3], Mode.RELEASED)],
+        # Held under a drag: only the shaft's release (the brake's is a command's).
+        Mode.HELD_AT_REST: [("ratchet_release", c_delta, Mode.FREE)],
     }
+    if flywheel_drag:
+        # Slower than the held shaft, the flywheel is coupled to it by the over-running clutch.
+        event_defs[Mode.HELD] = [*event_defs[Mode.HELD], ("flywheel_stall", e[W1], Mode.HELD_AT_REST)]
+        event_defs[Mode.BRAKED] = [("flywheel_stall", e[W1], Mode.BRAKED_AT_REST)]
     tables: dict[Mode, ModeTables] = {}
     for mode in Mode:
         prop = props[MODE_DYNAMICS[mode]]

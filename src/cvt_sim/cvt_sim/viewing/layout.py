@@ -14,9 +14,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-LAYOUT_FILE = Path(__file__).with_name("foxglove_layout.json")
+from ..model.modes import Mode
 
-MODES = ("ENGAGED", "HELD", "FREE", "BRAKED", "RELEASED", "STALLED", "CAUGHT")  # cvt_sim.model.modes.Mode
+LAYOUT_FILE = Path(__file__).with_name("foxglove_layout.json")
 
 
 def build() -> Any:
@@ -38,7 +38,8 @@ def build() -> Any:
                   ("/cvt/state.spring_input_speed", "spring input"),
                   ("/cvt/state.output_speed", "output"))
     charge = plot("flywheel state of charge [-]", ("/cvt/state.flywheel_state_of_charge", "state of charge"))
-    mode = fl.StateTransitionsPanel(title="mode (0 engaged, 1 held, 2 free, 3 braked, 4 released, 5 stalled, 6 caught)",
+    names = ", ".join(f"{int(m)} {m.name.lower().replace('_', ' ')}" for m in Mode)
+    mode = fl.StateTransitionsPanel(title=f"mode ({names})",
                                     config=fl.StateTransitionsConfig(paths=[
                                         fl.StateTransitionsSeries(value="/cvt/state.mode", label="mode")]))
     diagnostics = fl.DiagnosticsSummaryPanel(title="diagnostics",
