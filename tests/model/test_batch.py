@@ -196,66 +196,51 @@ def test_optimal_on_time_from_an_unwound_spring_finds_the_pulse_that_winds_it(re
     assert cost <= brent_cost * (1.0 + 1e-9)
 
 
+def _all_exact_and_agreeing(plant: Plant, actuator: Actuator, ons: np.ndarray, period: float,
+                            reference: float) -> list[list[Mode]]:
+    """Every candidate is exact and agrees with the plant's own period; each one's mode changes."""
+    b = predict_periods(plant.tables, plant.augmented_state(), actuator, ons, period, reference)
+    modes = []
+    for i, u in enumerate(ons.tolist()):
+        cmd = PwmCommand(actuator, u, period, reference)
+        modes.append([c.mode for c in plant.clone().run_periods([cmd]).mode_changes])
+        assert b.exact[i], u
+        err, state = _sequential(plant, cmd)
+        assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
+        assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-11, atol=1e-12)
+        assert b.end[i, 2] >= 0.0, "the flywheel turned backwards"
+    return modes
+
+
 @pytest.mark.parametrize("machine", MACHINES)
 def test_a_pulse_that_drains_the_flywheel_to_rest_is_predicted(machine: str) -> None:
     # A long pulse from rest winds the spring until the flywheel stops against the ratchet
     # (ENGAGED -> STALLED), then the switch-off holds the spring (HELD).
     params = Parameters().replace(load_torque=100.0, **MACHINES[machine])
     plant = Plant(params, PwmCommand(period=0.05))
-    ons = np.array([0.005, 0.03, 0.04, 0.05])
-    b = predict_periods(plant.tables, plant.augmented_state(), Actuator.CLUTCH, ons, 0.05, 600.0)
-    stalled = 0
-    for i, u in enumerate(ons.tolist()):
-        cmd = PwmCommand(Actuator.CLUTCH, u, 0.05, 600.0)
-        stalled += "flywheel_stall" in [c.cause for c in plant.clone().run_periods([cmd]).mode_changes]
-        assert b.exact[i], u
-        err, state = _sequential(plant, cmd)
-        assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
-        assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-11, atol=1e-12)
-    assert stalled == 3, "the three long pulses stall the flywheel"
+    modes = _all_exact_and_agreeing(plant, Actuator.CLUTCH, np.array([0.005, 0.03, 0.04, 0.05]), 0.05, 600.0)
+    assert sum(Mode.STALLED in m for m in modes) == 3, "the three long pulses stall the flywheel"
 
 
 @pytest.mark.parametrize("actuator", [Actuator.CLUTCH, Actuator.BRAKE])
 def test_a_flywheel_caught_by_the_ratchet_in_the_rest_of_a_period_is_predicted(actuator: Actuator) -> None:
     # A car rolling back under a heavy load, the spring wound backwards, a nearly empty flywheel:
-    # after the pulse, RELEASED drains the flywheel to rest (-> RELEASED_AT_REST), the car unwinds the
-    # spring (-> FREE) and the ratchet takes it (-> HELD), all within the period.
-    params = Parameters().replace(load_torque=2103.68)
-    plant = Plant(params, PwmCommand(period=0.05))
+    # after the pulse, RELEASED drains the flywheel to rest (-> RELEASED_AT_REST), the car unwinds
+    # the spring (-> FREE) and the ratchet takes it (-> HELD), all within the period.
+    plant = Plant(Parameters().replace(load_torque=2103.68), PwmCommand(period=0.05))
     plant.set_state(np.array([0.0, 0.0, 22.03, 0.0, -0.1566]))
-    ons = np.array([0.0, 0.0014, 0.004, 0.012, 0.016])
-    b = predict_periods(plant.tables, plant.augmented_state(), actuator, ons, 0.05, -200.0)
-    caught = 0
-    for i, u in enumerate(ons.tolist()):
-        cmd = PwmCommand(actuator, u, 0.05, -200.0)
-        caught += "RELEASED_AT_REST" in [c.mode.name for c in plant.clone().run_periods([cmd]).mode_changes]
-        assert b.exact[i], u
-        err, state = _sequential(plant, cmd)
-        assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
-        assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-11, atol=1e-12)
-    assert caught >= 4, "the ratchet catches the flywheel after the short pulses"
+    modes = _all_exact_and_agreeing(plant, actuator, np.array([0.0, 0.0014, 0.004, 0.012, 0.016]), 0.05, -200.0)
+    assert sum(Mode.RELEASED_AT_REST in m for m in modes) >= 4, "the ratchet catches the flywheel"
 
 
 @pytest.mark.parametrize("actuator", [Actuator.CLUTCH, Actuator.BRAKE])
 def test_a_flywheel_run_down_by_a_drag_is_predicted(actuator: Actuator) -> None:
     # Tin < 0 on a slow flywheel: it stops in the pulse (STALLED, BRAKED_AT_REST) or after it
     # (HELD_AT_REST), and the over-running clutch holds it at rest with the shaft.
-    params = Parameters().replace(input_torque=-10.0, load_torque=50.0)
-    plant = Plant(params, PwmCommand(period=0.05))
+    plant = Plant(Parameters().replace(input_torque=-10.0, load_torque=50.0), PwmCommand(period=0.05))
     plant.set_state(np.array([0.0, 0.0, 0.5, 2.0, 0.3]))
-    ons = np.array([0.0, 0.001, 0.01, 0.03, 0.05])
-    b = predict_periods(plant.tables, plant.augmented_state(), actuator, ons, 0.05, 100.0)
-    at_rest = 0
-    for i, u in enumerate(ons.tolist()):
-        cmd = PwmCommand(actuator, u, 0.05, 100.0)
-        modes = [c.mode for c in plant.clone().run_periods([cmd]).mode_changes]
-        at_rest += Mode.HELD_AT_REST in modes or Mode.BRAKED_AT_REST in modes
-        assert b.exact[i], u
-        err, state = _sequential(plant, cmd)
-        assert b.tracking_error[i] == pytest.approx(err, rel=1e-11)
-        assert np.allclose(b.end[i, :N_STATE], state, rtol=1e-11, atol=1e-12)
-        assert b.end[i, 2] >= 0.0
-    assert at_rest >= 4
+    modes = _all_exact_and_agreeing(plant, actuator, np.array([0.0, 0.001, 0.01, 0.03, 0.05]), 0.05, 100.0)
+    assert sum(Mode.HELD_AT_REST in m or Mode.BRAKED_AT_REST in m for m in modes) >= 4
 
 
 @pytest.mark.parametrize(("name", "f", "x_min"), [
