@@ -185,3 +185,26 @@ def test_a_drag_runs_a_flywheel_left_to_itself_down_to_rest_and_no_further(
     assert plant.mode not in (Mode.HELD_AT_REST, Mode.BRAKED_AT_REST)
     plant.advance_to(0.06)
     assert plant.state[2] > 0.0
+
+
+def test_no_shaft_ever_turns_the_ratchet_backwards() -> None:
+    # The one-way devices' invariant, on random machines, loads both ways, drags and drives on
+    # the flywheel, states and commands: omega1 >= 0 and omega2 >= 0 at every sample, the state
+    # finite, and the energy balance closed.
+    rng = np.random.default_rng(11)
+    for trial in range(200):
+        params = P.replace(load_torque=float(rng.uniform(-3000, 3000)),
+                           input_torque=float(rng.choice([0.0, rng.uniform(-50, 50)])),
+                           damping_rate=float(rng.choice([0.9162, 55.0, 500.0])))
+        plant = Plant(params, PwmCommand(period=0.02))
+        plant.set_state(np.array([0.0, 0.0, rng.choice([0.0, rng.uniform(0, 5), rng.uniform(0, 2000)]),
+                                  rng.uniform(-20, 40), rng.uniform(-1, 1)]))
+        r0 = plant.ledger.residual(plant.stored())
+        cmds = [PwmCommand(Actuator(int(rng.integers(0, 3))), float(rng.uniform(0, 0.02)), 0.02, 0.0)
+                for _ in range(5)]
+        s = plant.run_periods(cmds, 1e-4).samples
+        assert np.all(np.isfinite(s.state)), trial
+        assert s.state[:, 2].min() >= 0.0 and s.omega2.min() >= 0.0, trial
+        led, stored = plant.ledger, plant.stored()
+        scale = abs(stored.total) + led.dissipated + abs(led.input_work) + abs(led.load_work) + 1.0
+        assert abs(led.residual(stored) - r0) <= 1e-11 * scale, trial
