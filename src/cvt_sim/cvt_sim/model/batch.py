@@ -112,19 +112,22 @@ def _off_modes(tables: Mapping[Mode, ModeTables], z: FloatArray, delta: FloatArr
     the spring deflection, and held at rest where the flywheel is at rest and would turn backwards
     (RELEASED: the ratchet's lock torque >= 0; HELD: Tin < 0). One Mode where all share it (the
     common case), else one int per candidate."""
-    held = delta > tol
+    held, released = delta > tol, delta < -tol
     stopped = z[:, W1] <= 0.0
-    if held.all() and not stopped.any():
+    caught = run_down = None
+    if stopped.any():  # held at rest: by a lock torque >= 0 (RELEASED, as the plant's), or a drag (HELD)
+        caught = released & stopped & (z @ tables[Mode.RELEASED_AT_REST].watch_full[:, 1] >= 0.0)
+        run_down = held & stopped & (z[:, TIN] < 0.0)
+        if not (caught.any() or run_down.any()):
+            caught = run_down = None
+    if caught is None and held.all():
         return Mode.HELD
-    released = delta < -tol
-    caught = released & stopped
-    if caught.any():
-        caught &= z @ tables[Mode.RELEASED_AT_REST].watch_full[:, 1] >= 0.0  # its first event: the lock torque
-    if released.all() and not caught.any():
+    if caught is None and released.all():
         return Mode.RELEASED
     modes = np.where(held, int(Mode.HELD), np.where(released, int(Mode.RELEASED), _FREE))
-    modes[caught] = _RELEASED_AT_REST
-    modes[held & stopped & (z[:, TIN] < 0.0)] = _HELD_AT_REST
+    if caught is not None and run_down is not None:
+        modes[caught] = _RELEASED_AT_REST
+        modes[run_down] = _HELD_AT_REST
     return modes
 
 

@@ -61,7 +61,7 @@ class Mode(enum.IntEnum):
     STALLED = 5   # clutch on, flywheel drained to rest: the ratchet holds shaft and flywheel, omega1 = omega2 = 0
     # The flywheel at rest, held through the over-running clutch (omega1 = omega2 = 0):
     RELEASED_AT_REST = 6  # brake off, delta < 0, the ratchet holding shaft and flywheel
-    HELD_AT_REST = 7      # clutch off, delta > 0, Tin < 0: the ratchet holds the shaft, and the flywheel with it
+    HELD_AT_REST = 7      # switches off, delta > 0, Tin < 0: the ratchet holds the shaft, and the flywheel with it
     BRAKED_AT_REST = 8    # brake on, Tin < 0: the brake holds the shaft, and the flywheel with it
 
 
