@@ -24,6 +24,10 @@ class Machine:
     t_out: float = 600.0
 
 
+# The modes that hold the flywheel at rest with the intermediate shaft (omega1 = omega2 = 0).
+AT_REST = ("STALLED", "RELEASED_AT_REST", "HELD_AT_REST", "BRAKED_AT_REST")
+
+
 def _rhs(m: Machine, mode: str):
     # x = [th1, th3, w1, w3, th2]
     def f(t, x):
@@ -34,16 +38,68 @@ def _rhs(m: Machine, mode: str):
             return [w1, w3, (m.t_in - m.k * d - m.b * slip) / m.i1, (m.k * d + m.b * slip - m.t_out) / m.i3, w1]
         if mode in ("HELD", "BRAKED"):
             return [w1, w3, m.t_in / m.i1, (m.k * d - m.b * w3 - m.t_out) / m.i3, 0.0]
+        if mode in AT_REST:  # the shaft held, and the flywheel at rest with it
+            return [0.0, w3, 0.0, (m.k * d - m.b * w3 - m.t_out) / m.i3, 0.0]
         return [w1, w3, m.t_in / m.i1, (m.k * d - m.t_out) / m.i3, w3]
     return f
 
 
-def _off_mode(x, tol=1e-9):
+def _events(m: Machine, mode: str) -> list[tuple[object, str]]:
+    """Each mode's state events, (g(x) falling through 0, the mode it leads to), from the one-way
+    devices: the ratchet keeps the shaft from turning backwards, the over-running clutch keeps the
+    flywheel from turning slower than the shaft."""
+    def delta(x):
+        return x[4] - x[1]
+
+    def lock(x):  # the torque the ratchet must push to hold shaft and flywheel at rest
+        return m.k * (x[4] - x[1]) - m.b * x[3] - m.t_in
+
+    def w1(x):
+        return x[2]
+
+    drag = m.t_in < 0.0
+    table = {
+        "ENGAGED": [(w1, "STALLED")],
+        "STALLED": [(lock, "ENGAGED")],
+        "HELD": [(delta, "FREE")] + ([(w1, "HELD_AT_REST")] if drag else []),
+        "HELD_AT_REST": [(delta, "FREE")],
+        "BRAKED": [(w1, "BRAKED_AT_REST")] if drag else [],
+        "BRAKED_AT_REST": [],
+        "RELEASED": [(lambda x: -delta(x), "FREE"), (w1, "RELEASED_AT_REST")],
+        "RELEASED_AT_REST": [(lock, "RELEASED"), (lambda x: -delta(x), "FREE")],
+        "FREE": [(lambda x: x[3], "HELD"), (lambda x: x[2] - x[3], "RELEASED")],
+    }
+    return table[mode]
+
+
+def _enter(m: Machine, mode: str, x: np.ndarray, tol: float = 1e-9) -> str:
+    """Into ``mode`` at x (snapped: delta = 0 in FREE, omega1 = 0 at rest), and on at once
+    through any event whose function is already below zero there."""
+    for _ in range(6):
+        if mode == "FREE":
+            x[4] = x[1]
+        if mode in AT_REST:
+            x[2] = 0.0
+        nxt = next((to for g, to in _events(m, mode) if g(x) < -tol), None)
+        if nxt is None:
+            return mode
+        mode = nxt
+    return mode
+
+
+def _start_mode(m: Machine, actuator: str, on: bool, x: np.ndarray, tol: float = 1e-9) -> str:
+    """The mode a switch leaves the machine in."""
+    stopped = x[2] <= 0.0
+    lock = m.k * (x[4] - x[1]) - m.b * x[3] - m.t_in
+    if on:
+        if actuator == "clutch":
+            return "STALLED" if stopped and lock >= 0.0 else "ENGAGED"
+        return "BRAKED_AT_REST" if stopped and m.t_in < 0.0 else "BRAKED"
     d = x[4] - x[1]
     if d > tol:
-        return "HELD"
+        return "HELD_AT_REST" if stopped and m.t_in < 0.0 else "HELD"
     if d < -tol:
-        return "RELEASED"
+        return "RELEASED_AT_REST" if stopped and lock >= 0.0 else "RELEASED"
     return "FREE"
 
 
@@ -60,20 +116,10 @@ def simulate(m: Machine, x0, commands, sample_times, *, rtol=1e-10, atol=1e-12):
     def run(mode, t_a, tau, x):
         """Integrate one piece in local time [0, tau] (exact durations), from absolute t_a."""
         evs = []
-        if mode == "HELD":
-            e = lambda t, x: x[4] - x[1]
+        for g, _ in _events(m, mode):
+            e = (lambda g: lambda t, x: g(x))(g)
             e.terminal, e.direction = True, -1
-            evs = [e]
-        elif mode == "RELEASED":
-            e = lambda t, x: x[1] - x[4]
-            e.terminal, e.direction = True, -1
-            evs = [e]
-        elif mode == "FREE":
-            e1 = lambda t, x: x[3]
-            e1.terminal, e1.direction = True, -1
-            e2 = lambda t, x: x[2] - x[3]
-            e2.terminal, e2.direction = True, -1
-            evs = [e1, e2]
+            evs.append(e)
         sol = solve_ivp(_rhs(m, mode), (0.0, tau), x, method="DOP853", rtol=rtol, atol=atol,
                         events=evs or None, dense_output=True)
         tau_end = sol.t[-1]
@@ -87,6 +133,17 @@ def simulate(m: Machine, x0, commands, sample_times, *, rtol=1e-10, atol=1e-12):
             out[sel] = sol.sol(ts[sel] - t_a).T
         return tau_end, sol.y[:, -1].copy(), hit
 
+    def follow(mode, t_p0, off, end, x):
+        """From offset off to end of the period starting at t_p0, event to event."""
+        while off < end:
+            tau_end, x, hit = run(mode, t_p0 + off, end - off, x)
+            if hit is None:
+                return mode, x
+            off += tau_end
+            mode = _enter(m, _events(m, mode)[hit][1], x)
+            changes.append((t_p0 + off, mode))
+        return mode, x
+
     t_ns = 0
     for actuator, on_time, period in commands:
         t_p0 = t_ns / 1e9  # period starts on the nanosecond grid, as the plant's
@@ -94,26 +151,13 @@ def simulate(m: Machine, x0, commands, sample_times, *, rtol=1e-10, atol=1e-12):
         length = t_ns / 1e9 - t_p0
         off = 0.0  # offset within the period
         if actuator != "none" and on_time > 0:
-            mode = "ENGAGED" if actuator == "clutch" else "BRAKED"
+            mode = _enter(m, _start_mode(m, actuator, True, x), x)
             changes.append((t_p0, mode))
-            _, x, _ = run(mode, t_p0, on_time, x)
+            mode, x = follow(mode, t_p0, 0.0, on_time, x)
             off = on_time
-        mode = _off_mode(x)
-        if mode == "FREE":
-            x[4] = x[1]
+        mode = _enter(m, _start_mode(m, actuator, False, x), x)
         changes.append((t_p0 + off, mode))
-        while off < length:
-            tau_end, x, hit = run(mode, t_p0 + off, length - off, x)
-            off += tau_end
-            if hit is not None:
-                if mode == "FREE":
-                    mode = "HELD" if hit == 0 else "RELEASED"
-                else:
-                    mode = "FREE"
-                x[4] = x[1]
-                changes.append((t_p0 + off, mode))
-            else:
-                off = length
+        _, x = follow(mode, t_p0, off, length, x)
     return out, changes
 
 

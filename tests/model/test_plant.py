@@ -61,6 +61,32 @@ def test_agrees_with_solve_ivp_over_mixed_periods() -> None:
     assert np.nanmax(np.abs(res.samples.state - ref) / scale) < 1e-8
 
 
+@pytest.mark.parametrize(("machine", "x0", "cmds", "held_in"), [
+    # a car rolling back drags a nearly empty flywheel to rest in RELEASED
+    (Machine(t_out=2103.68), [0, 0, 22.03, 0, -0.1566], [("clutch", 0.0014, 0.05)] * 3, "RELEASED_AT_REST"),
+    # a drag on the flywheel (Tin < 0), spring wound: HELD, then held at rest
+    (Machine(t_in=-10.0, t_out=0.0), [0, 0, 0.1, 0, 0.2], [("none", 0.0, 0.05)] * 2, "HELD_AT_REST"),
+    # a drag, with clutch and brake pulses
+    (Machine(t_in=-10.0, t_out=50.0), [0, 0, 0.5, 2.0, 0.3],
+     [("clutch", 0.01, 0.05), ("brake", 0.02, 0.05), ("brake", 0.001, 0.05), ("clutch", 0.03, 0.05),
+      ("none", 0.0, 0.05)], "BRAKED_AT_REST"),
+    # held at rest from the start, then let go where the spring would turn the flywheel forwards
+    (Machine(b=500.0, t_out=-2000.0), [0, 0, 0, -1.2, -0.5], [("none", 0.0, 0.1)], "RELEASED"),
+])
+def test_agrees_with_solve_ivp_where_the_flywheel_is_held_at_rest(machine: Machine, x0: list[float],
+                                                                  cmds: list[tuple[str, float, float]],
+                                                                  held_in: str) -> None:
+    ts = sample_grid(0.0, sum(c[2] for c in cmds), 1e-4)
+    ref, changes = simulate(machine, x0, cmds, ts)
+    assert held_in in [mode for _, mode in changes], "the reference passes through the case"
+    p = Parameters().replace(input_torque=machine.t_in, load_torque=machine.t_out, damping_rate=machine.b)
+    plant = Plant(p, PwmCommand(period=cmds[0][2]))
+    plant.set_state(np.array(x0, dtype=float))
+    res = plant.run_periods([PwmCommand(Actuator[a.upper()], o, period, 0.0) for a, o, period in cmds], 1e-4)
+    assert res.samples.state.shape == ref.shape
+    assert np.max(np.abs(res.samples.state - ref) / (1.0 + np.abs(ref))) < 1e-8
+
+
 def test_batched_periods_equal_sequential() -> None:
     p = Parameters(load_torque=550.0, input_torque=100.0)
     rng = np.random.default_rng(5)
