@@ -202,12 +202,20 @@ def _step(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     hit = np.flatnonzero(status == _CROSSED)
     if hit.size:
         z_hit = z1[hit]
-        if len(t.events) == 1:  # as the plant's event handling makes it
-            _snap(t.events[0].target, z_hit)
-        else:
-            _snap_each(target[hit], z_hit)
+        _snap_each(target[hit], z_hit)  # as the plant's event handling makes it
         z1[hit] = z_hit
     return error_sq, z1, status, te, target
+
+
+def _entry_rule(t: ModeTables, z0: FloatArray, g0: FloatArray, gd0: FloatArray) -> tuple[BoolArray, BoolArray]:
+    """The plant's rule at a piece's start (:func:`.events.first_crossing`), for each state of z0
+    and event of ``t`` whose function and rate are g0 and gd0 (m, events) there: (due at once,
+    at its boundary and not counted). Due at once: below rounding of zero, or within it and
+    heading out. At the boundary: within it otherwise (a ratchet that has just caught)."""
+    az = np.abs(z0)
+    g_tol, gd_tol = ROUNDING * (az @ np.abs(t.watch_full[:, 1::2])), ROUNDING * (az @ np.abs(t.watch_full[:, 2::2]))
+    at_once = (g0 < -g_tol) | ((np.abs(g0) <= g_tol) & (gd0 < -gd_tol))
+    return at_once, ~at_once & (g0 <= g_tol)
 
 
 def _free_step(t: ModeTables, z0: FloatArray, tau: FloatArray,
@@ -235,10 +243,7 @@ def _free_step(t: ModeTables, z0: FloatArray, tau: FloatArray,
     target = np.full(m, int(Mode.FREE), dtype=np.intp)
     if bool(np.all(g0 > 0.0) and np.all(g1 > 0.0)):
         return reference * reference * tau, z1, status, te, target  # the common case: no event
-    az = np.abs(z0)
-    g_tol, gd_tol = ROUNDING * (az @ np.abs(g_rows)), ROUNDING * (az @ np.abs(gd_rows))
-    at_once = (g0 < -g_tol) | ((np.abs(g0) <= g_tol) & (gd < -gd_tol))
-    boundary = ~at_once & (g0 <= g_tol)
+    at_once, boundary = _entry_rule(t, z0, g0, gd)
     with np.errstate(divide="ignore", invalid="ignore"):
         root = np.where(at_once, 0.0, np.where((g1 < 0.0) & ~boundary & (gd < 0.0), g0 / -gd, np.inf))
     live = tau > 0.0
@@ -481,11 +486,7 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     nonpositive = g <= 0.0
     at_once = boundary = None
     if entry:
-        az = np.abs(z0)
-        g_tol, gd_tol = ROUNDING * (az @ np.abs(t.watch_full[:, 1::2])), ROUNDING * (az @ np.abs(t.watch_full[:, 2::2]))
-        g0, gd0 = g[:, :, 0], gd[:, :, 0]  # (m, events)
-        at_once = (g0 < -g_tol) | ((np.abs(g0) <= g_tol) & (gd0 < -gd_tol))
-        boundary = ~at_once & (g0 <= g_tol)
+        at_once, boundary = _entry_rule(t, z0, g[:, :, 0], gd[:, :, 0])
         nonpositive[:, :, 0][boundary] = False
     dip = (gd[:, :, :-1] < 0.0) & (gd[:, :, 1:] > 0.0)  # the rate turning from falling to rising
     if not (nonpositive.any() or dip.any() or (at_once is not None and at_once.any())):
