@@ -382,12 +382,14 @@ class Plant:
             self._table_sets[drag] = build_tables(self.params, flywheel_drag=drag, like=self._table_sets[False])
         self.tables = self._table_sets[drag]
 
-    def _run_down(self) -> bool:
-        """A flywheel left to itself at rest that Tin < 0 would turn backwards (snapped to 0: held)."""
-        if self.state[W1] <= 0.0 and self.input_torque < 0.0:
-            self.state[W1] = 0.0
-            return True
-        return False
+    def _held_at_rest(self, *, coupled: bool) -> bool:
+        """Whether a flywheel at rest is held there, snapped to exactly 0 rad/s if so: ``coupled``
+        to the shaft (clutch or over-running clutch), where the ratchet's lock torque is >= 0;
+        left to itself, under a drag (Tin < 0)."""
+        if not (self.state[W1] <= 0.0 and (self._lock_torque() >= 0.0 if coupled else self.input_torque < 0.0)):
+            return False
+        self.state[W1] = 0.0
+        return True
 
     def _lock_torque(self) -> float:
         p = self.params
@@ -404,20 +406,14 @@ class Plant:
         """
         if actuator_on:
             if self.command.actuator is Actuator.BRAKE:
-                return Mode.BRAKED_AT_REST if self._run_down() else Mode.BRAKED
-            if self.state[W1] <= 0.0 and self._lock_torque() >= 0.0:
-                self.state[W1] = 0.0
-                return Mode.STALLED  # clutching a flywheel at rest against the ratchet
-            return Mode.ENGAGED
+                return Mode.BRAKED_AT_REST if self._held_at_rest(coupled=False) else Mode.BRAKED
+            return Mode.STALLED if self._held_at_rest(coupled=True) else Mode.ENGAGED
         d = self._delta()
         tol = 1e-12 + 8 * np.finfo(float).eps * abs(float(self.state[TH3]))
         if d > tol:
-            return Mode.HELD_AT_REST if self._run_down() else Mode.HELD
-        if d < -tol:
-            if self.state[W1] <= 0.0 and self._lock_torque() >= 0.0:
-                self.state[W1] = 0.0
-                return Mode.RELEASED_AT_REST  # the over-running clutch holds a flywheel at rest to the shaft
-            return Mode.RELEASED
+            return Mode.HELD_AT_REST if self._held_at_rest(coupled=False) else Mode.HELD
+        if d < -tol:  # the over-running clutch couples the flywheel to the shaft
+            return Mode.RELEASED_AT_REST if self._held_at_rest(coupled=True) else Mode.RELEASED
         self.state[TH2] = self.state[TH3]
         return Mode.FREE
 
