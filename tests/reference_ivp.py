@@ -72,15 +72,18 @@ def _events(m: Machine, mode: str) -> list[tuple[object, str]]:
     return table[mode]
 
 
-def _enter(m: Machine, mode: str, x: np.ndarray, tol: float = 1e-9) -> str:
+def _enter(m: Machine, mode: str, x: np.ndarray, tol: float = 1e-9, probe: float = 1e-6) -> str:
     """Into ``mode`` at x (snapped: delta = 0 in FREE, omega1 = 0 at rest), and on at once
-    through any event whose function is already below zero there."""
+    through any event whose function is already below zero there, or at zero and heading
+    below it (its value a ``probe`` [s] along the mode's rate at x: a device that takes
+    hold at once, such as the ratchet under a flywheel that would turn backwards)."""
     for _ in range(6):
         if mode == "FREE":
             x[4] = x[1]
         if mode in AT_REST:
             x[2] = 0.0
-        nxt = next((to for g, to in _events(m, mode) if g(x) < -tol), None)
+        ahead = x + probe * np.asarray(_rhs(m, mode)(0.0, x))
+        nxt = next((to for g, to in _events(m, mode) if g(x) < -tol or (g(x) <= tol and g(ahead) < -tol)), None)
         if nxt is None:
             return mode
         mode = nxt
@@ -117,7 +120,13 @@ def simulate(m: Machine, x0, commands, sample_times, *, rtol=1e-10, atol=1e-12):
         """Integrate one piece in local time [0, tau] (exact durations), from absolute t_a."""
         evs = []
         for g, _ in _events(m, mode):
-            e = (lambda g: lambda t, x: g(x))(g)
+            if abs(g(x)) <= 1e-9:
+                # At zero where the piece starts, and not heading out (_enter went on through
+                # those): its root there is not the event. Positive at t = 0, so the root
+                # finder brackets the crossing after it instead.
+                e = (lambda g: lambda t, x: g(x) if t > 0.0 else 1.0)(g)
+            else:
+                e = (lambda g: lambda t, x: g(x))(g)
             e.terminal, e.direction = True, -1
             evs.append(e)
         sol = solve_ivp(_rhs(m, mode), (0.0, tau), x, method="DOP853", rtol=rtol, atol=atol,

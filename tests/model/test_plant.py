@@ -87,6 +87,51 @@ def test_agrees_with_solve_ivp_where_the_flywheel_is_held_at_rest(machine: Machi
     assert np.max(np.abs(res.samples.state - ref) / (1.0 + np.abs(ref))) < 1e-8
 
 
+def _random_scenario(rng: np.random.Generator) -> tuple[Machine, list[float], list[tuple[str, float, float]]]:
+    """A machine, a state and a few periods' commands, drawn wide: damping from none to heavy,
+    loads both ways, a drive or a drag on the flywheel or neither, the flywheel at rest, slow
+    or fast, the spring wound either way or not, pulses from a microsecond to a whole period."""
+    m = Machine(i1=float(rng.uniform(0.05, 1.0)), i3=float(rng.uniform(20.0, 400.0)), k=float(rng.uniform(200.0, 3000.0)),
+                b=float(rng.choice([0.0, rng.uniform(0.1, 5.0), rng.uniform(5.0, 200.0)])),
+                t_in=float(rng.choice([0.0, 0.0, rng.uniform(-30.0, 30.0)])), t_out=float(rng.uniform(-1500.0, 1500.0)))
+    x0 = [0.0, 0.0, float(rng.choice([0.0, rng.uniform(0.0, 5.0), rng.uniform(50.0, 2500.0)])),
+          float(rng.uniform(-20.0, 40.0)), float(rng.choice([0.0, rng.uniform(-1.5, 1.5)]))]
+    cmds = []
+    for _ in range(int(rng.integers(2, 8))):
+        actuator = str(rng.choice(["clutch", "brake", "none"], p=[0.5, 0.3, 0.2]))
+        period = float(rng.choice([0.01, 0.02, 0.05]))
+        on = 0.0 if actuator == "none" else float(rng.choice([rng.uniform(1e-6, 1e-4), rng.uniform(1e-4, period)]))
+        cmds.append((actuator, on, period))
+    return m, x0, cmds
+
+
+def test_agrees_with_solve_ivp_on_random_scenarios() -> None:
+    # The reference at 1e-12: at its default 1e-10 it is the less accurate of the two where
+    # heavy damping makes the slip stiff (up to 9e-6 there, against expm's answer).
+    rng = np.random.default_rng(2026)
+    visited: set[str] = set()
+    worst = 0.0
+    for _ in range(150):
+        machine, x0, cmds = _random_scenario(rng)
+        ts = sample_grid(0.0, sum(c[2] for c in cmds), 5e-4)
+        ref, changes = simulate(machine, x0, cmds, ts, rtol=1e-12, atol=1e-13)
+        visited |= {mode for _, mode in changes}
+        p = Parameters().replace(flywheel_inertia=machine.i1, output_inertia=machine.i3, spring_rate=machine.k,
+                                 damping_rate=machine.b, input_torque=machine.t_in, load_torque=machine.t_out,
+                                 max_spring_torque=1e9)
+        plant = Plant(p, PwmCommand(period=cmds[0][2]))
+        plant.set_state(np.array(x0))
+        res = plant.run_periods([PwmCommand(Actuator[a.upper()], on, period, 0.0) for a, on, period in cmds], 5e-4)
+        assert res.samples.state.shape == ref.shape
+        assert np.all(np.isfinite(res.samples.state)) and np.all(res.samples.state[:, 2] >= 0.0)
+        err = float(np.max(np.abs(res.samples.state - ref) / (1.0 + np.abs(ref))))
+        assert err < 1e-6, (machine, x0, cmds, err)
+        worst = max(worst, err)
+    # Every mode, the at-rest ones included, is in these scenarios: none is left unchecked.
+    assert visited == {mode.name for mode in Mode}, sorted(visited)
+    assert worst > 0.0  # the two were compared
+
+
 def test_batched_periods_equal_sequential() -> None:
     p = Parameters(load_torque=550.0, input_torque=100.0)
     rng = np.random.default_rng(5)
