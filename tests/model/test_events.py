@@ -9,6 +9,7 @@ import pytest
 from scipy.optimize import brentq
 
 from cvt_sim.model import Actuator, Mode, Parameters, Plant, PwmCommand
+from reference_ivp import Machine, simulate
 
 P = Parameters()
 I1, I3, K, B = P.flywheel_inertia, P.output_inertia, P.spring_rate, P.damping_rate
@@ -208,3 +209,34 @@ def test_no_shaft_ever_turns_the_ratchet_backwards() -> None:
         led, stored = plant.ledger, plant.stored()
         scale = abs(stored.total) + led.dissipated + abs(led.input_work) + abs(led.load_work) + 1.0
         assert abs(led.residual(stored) - r0) <= 1e-11 * scale, trial
+
+
+def test_a_chain_of_events_at_one_instant_is_followed_not_held() -> None:
+    # A stiff spring (48 700 rad/s against this flywheel) rattling the ratchet many times a
+    # millisecond, under a drag that would stop a turning flywheel within microseconds (a fuzz
+    # find). RELEASED_AT_REST -> FREE -> HELD fall at one instant, and in HELD the drag stops
+    # the flywheel at once: HELD_AT_REST. The chatter dwell, meant for a mode flip-flopping
+    # back and forth, held HELD instead (1 ms by then: its doubling never reset between the
+    # rattles), and the flywheel ran backwards, to -415 rad/s.
+    m = Machine(i1=0.007419960628096186, i3=0.06637921503160929, k=17607658.15018595, b=9.461369576891544,
+                t_in=-2877.0014272797093, t_out=808.1799904958999)
+    x0 = [0.0, 0.0, 0.0, -153.513651, 1.20161031e-05]
+    p = Parameters().replace(flywheel_inertia=m.i1, output_inertia=m.i3, spring_rate=m.k, damping_rate=m.b,
+                             input_torque=m.t_in, load_torque=m.t_out, max_spring_torque=1e9, pwm_period=0.02)
+    plant = Plant(p, PwmCommand(period=0.02))
+    plant.set_state(np.array(x0))
+    r0 = plant.ledger.residual(plant.stored())
+    res = plant.run_periods([PwmCommand(Actuator.NONE, 0.0, 0.02, 0.0)], 1e-5)
+    s = res.samples.state
+    assert s[:, 2].min() >= 0.0 and res.samples.omega2.min() >= 0.0
+    # The chain, 45 times in these 20 ms: each HELD entered is left again at the same instant.
+    changes = res.mode_changes
+    held = [i for i, c in enumerate(changes) if c.mode is Mode.HELD]
+    assert len(held) >= 10
+    assert all(changes[i + 1].mode is Mode.HELD_AT_REST and changes[i + 1].time - changes[i].time < 1e-12
+               and changes[i - 1].mode is Mode.FREE for i in held)
+    ref, _ = simulate(m, x0, [("none", 0.0, 0.02)], res.samples.time, rtol=1e-12, atol=1e-13)
+    assert np.max(np.abs(s - ref) / (1.0 + np.abs(ref))) < 1e-6
+    led, stored = plant.ledger, plant.stored()
+    # Closed to rounding over 274 mode changes (1.1e-11 of the flows measured).
+    assert abs(led.residual(stored) - r0) <= 1e-10 * (led.dissipated + abs(led.input_work) + abs(led.load_work))

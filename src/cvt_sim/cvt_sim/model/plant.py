@@ -118,6 +118,7 @@ class Plant:
         self._periods: list[PeriodReport] = []
         self.mode = self._settle(self._actuator_on())
         self._events_at_instant = 0
+        self._left_at_instant = 0  # the modes left at this instant, as bits: a flip-flop returns to one
         self._chatter = 0  # flip-flops in a row (see MAX_CHATTER_DWELL)
 
     def clone(self) -> Plant:
@@ -143,7 +144,7 @@ class Plant:
         trial.period_start_ns = round(trial.time * 1e9)
         trial.offset = 0.0
         trial._acc = PeriodAccumulator(trial.time, trial.stored())
-        trial._events_at_instant = 0
+        trial._events_at_instant = trial._left_at_instant = 0
         return trial.run_periods([command]).periods[0]
 
     def augmented_state(self) -> FloatArray:
@@ -324,7 +325,7 @@ class Plant:
         self.state = run.state
         self.offset = 0.0
         self.mode = Mode.ENGAGED
-        self._events_at_instant = 0
+        self._events_at_instant = self._left_at_instant = 0
         return run.cursor
 
     def _advance(self, t_end: float, ts: FloatArray, cursor: int, sink: SampleSink) -> int:
@@ -436,7 +437,7 @@ class Plant:
         self.period_index += 1
         self.period_start_ns += self.command.period_ns
         self.offset = 0.0
-        self._events_at_instant = 0
+        self._events_at_instant = self._left_at_instant = 0
         if self.pending is not None:
             self.command = self.pending
             self.pending = None
@@ -457,8 +458,11 @@ class Plant:
         prop = tables.prop
         tau = min(off_target - self.offset, MAX_SEGMENT, prop.max_span)
         no_events = False
-        if self._events_at_instant >= 2 and tau > MIN_DWELL:
-            # A flip-flop at this instant: hold the mode, events unseen, for the dwell.
+        if self._events_at_instant >= 2 and self._left_at_instant >> int(self.mode) & 1 and tau > MIN_DWELL:
+            # A flip-flop at this instant (back in a mode it left): hold the mode, events
+            # unseen, for the dwell. A chain of events through new modes is not one: it goes
+            # on event by event (a mode held there, such as HELD under a drag before the
+            # flywheel's stop, would turn the flywheel backwards).
             hold = min(MIN_DWELL * 2.0 ** min(self._chatter, 40), MAX_CHATTER_DWELL, tau)
             self._chatter += 1
             tau = min((self.offset + hold) - self.offset, MAX_SEGMENT, prop.max_span)
@@ -582,11 +586,18 @@ class Plant:
             self.state[W1] = 0.0  # held at rest exactly (the basis sum rounds)
         event = piece.event
         if event is None:
-            self._events_at_instant = 0
+            self._events_at_instant = self._left_at_instant = 0
             if not no_events:
                 self._chatter = 0  # a piece with room for an event and none: not sliding
             return
-        self._events_at_instant = self._events_at_instant + 1 if piece.tau < AT_ONE_INSTANT else 0
+        if piece.tau < AT_ONE_INSTANT:
+            self._events_at_instant += 1
+            self._left_at_instant |= 1 << int(self.mode)
+        else:
+            self._events_at_instant = 0
+            self._left_at_instant = 1 << int(self.mode)
+            if not no_events:
+                self._chatter = 0  # an event after a piece of its own: the flip-flops were not in a row
         if self._events_at_instant > MAX_EVENTS_AT_ONE_INSTANT:
             raise RuntimeError(f"Zeno chattering: {MAX_EVENTS_AT_ONE_INSTANT} state events at "
                                f"t = {self.time!r} s in mode {self.mode.name}")
