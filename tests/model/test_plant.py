@@ -91,7 +91,8 @@ def _random_scenario(rng: np.random.Generator) -> tuple[Machine, list[float], li
     """A machine, a state and a few periods' commands, drawn wide: damping from none to heavy,
     loads both ways, a drive or a drag on the flywheel or neither, the flywheel at rest, slow
     or fast, the spring wound either way or not, pulses from a microsecond to a whole period."""
-    m = Machine(i1=float(rng.uniform(0.05, 1.0)), i3=float(rng.uniform(20.0, 400.0)), k=float(rng.uniform(200.0, 3000.0)),
+    m = Machine(i1=float(rng.uniform(0.05, 1.0)), i3=float(rng.uniform(20.0, 400.0)),
+                k=float(rng.uniform(200.0, 3000.0)),
                 b=float(rng.choice([0.0, rng.uniform(0.1, 5.0), rng.uniform(5.0, 200.0)])),
                 t_in=float(rng.choice([0.0, 0.0, rng.uniform(-30.0, 30.0)])), t_out=float(rng.uniform(-1500.0, 1500.0)))
     x0 = [0.0, 0.0, float(rng.choice([0.0, rng.uniform(0.0, 5.0), rng.uniform(50.0, 2500.0)])),

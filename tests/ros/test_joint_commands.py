@@ -55,15 +55,23 @@ def test_a_node_with_standard_messages_only_drives_the_plant(nodes: Nodes, probe
     other = probe.node.create_publisher(PwmCommand, "/cvt/pwm_cmd", COMMAND_QOS)
     assert probe.spin_until(lambda: other.get_subscription_count() > 0, 10.0)
     foreign = probe.states[-1].foreign_commands
-    for _ in range(5):
+
+    def send_both() -> None:
         bad.publish(msg)
         cmd = PwmCommand(actuator=1, period=0.05, on_time=0.01, torque_reference=0.0)
         cmd.header.stamp = ros_time(probe.node.get_clock().now().nanoseconds)
         other.publish(cmd)
         probe.spin_until(lambda: False, 0.1)
+
+    for _ in range(5):
+        send_both()
     if GID_IN_MESSAGE_INFO:
-        assert probe.spin_until(lambda: probe.states[-1].foreign_commands >= foreign + 10, 10.0), \
-            (probe.states[-1].foreign_commands, foreign)
+        # The plant reads commands best effort (the real-time path): one may be lost on a
+        # loaded machine, so the pairs go on until ten are counted.
+        end = time.monotonic() + 20.0
+        while probe.states[-1].foreign_commands < foreign + 10 and time.monotonic() < end:
+            send_both()
+        assert probe.states[-1].foreign_commands >= foreign + 10, (probe.states[-1].foreign_commands, foreign)
         assert probe.states[-1].refused_commands == refused
         assert "holds the command claim" in nodes.log("plant")
     else:  # Jazzy: no claim; the bad duty reaches the checks at once, and the plant says why
