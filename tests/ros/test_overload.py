@@ -59,7 +59,15 @@ def test_overload_degrade_settles_at_a_rate_it_holds_on_the_same_grid(nodes: Nod
     # costs CPU too: on one core it can overload the plant again, which then degrades
     # further, so what must hold is that it settles, with this reader on.
     probe.node.create_subscription(PlantState, "/cvt/state", got.append, REALTIME_CONTROL_QOS)
-    assert probe.spin_until(lambda: len(got) >= 50 and not got[-1].overloaded, 60.0), nodes.log("plant")[-3000:]
+
+    def settled() -> bool:
+        # Not overloaded, and ten of the last twenty received at its rate: a plant that has
+        # just degraded once more (seen on one core: 8 at the new rate so far) is still settling.
+        if len(got) < 50 or got[-1].overloaded:
+            return False
+        return sum(m.publish_rate == got[-1].publish_rate for m in got[-20:]) >= 10
+
+    assert probe.spin_until(settled, 60.0), nodes.log("plant")[-3000:]
     last = got[-1]
     assert 0 < last.publish_rate < 100000.0 and not last.overloaded, (last.publish_rate, last.overloaded)
     stride_ns = round(1e9 / last.publish_rate)
