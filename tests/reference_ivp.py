@@ -26,6 +26,8 @@ class Machine:
 
 # The modes that hold the flywheel at rest with the intermediate shaft (omega1 = omega2 = 0).
 AT_REST = ("STALLED", "RELEASED_AT_REST", "HELD_AT_REST", "BRAKED_AT_REST")
+# An event function within this of zero is at zero: entering a mode, starting a piece.
+AT_ZERO = 1e-9
 
 
 def _rhs(m: Machine, mode: str):
@@ -72,7 +74,7 @@ def _events(m: Machine, mode: str) -> list[tuple[object, str]]:
     return table[mode]
 
 
-def _enter(m: Machine, mode: str, x: np.ndarray, tol: float = 1e-9, probe: float = 1e-6) -> str:
+def _enter(m: Machine, mode: str, x: np.ndarray, tol: float = AT_ZERO, probe: float = 1e-6) -> str:
     """Into ``mode`` at x (snapped: delta = 0 in FREE, omega1 = 0 at rest), and on at once
     through any event whose function is already below zero there, or at zero and heading
     below it (its value a ``probe`` [s] along the mode's rate at x: a device that takes
@@ -90,7 +92,7 @@ def _enter(m: Machine, mode: str, x: np.ndarray, tol: float = 1e-9, probe: float
     return mode
 
 
-def _start_mode(m: Machine, actuator: str, on: bool, x: np.ndarray, tol: float = 1e-9) -> str:
+def _start_mode(m: Machine, actuator: str, on: bool, x: np.ndarray, tol: float = AT_ZERO) -> str:
     """The mode a switch leaves the machine in."""
     stopped = x[2] <= 0.0
     lock = m.k * (x[4] - x[1]) - m.b * x[3] - m.t_in
@@ -120,7 +122,7 @@ def simulate(m: Machine, x0, commands, sample_times, *, rtol=1e-10, atol=1e-12):
         """Integrate one piece in local time [0, tau] (exact durations), from absolute t_a."""
         evs = []
         for g, _ in _events(m, mode):
-            if abs(g(x)) <= 1e-9:
+            if abs(g(x)) <= AT_ZERO:
                 # At zero where the piece starts, and not heading out (_enter went on through
                 # those): its root there is not the event. Positive at t = 0, so the root
                 # finder brackets the crossing after it instead.

@@ -108,7 +108,8 @@ def _random_scenario(rng: np.random.Generator) -> tuple[Machine, list[float], li
 
 def test_agrees_with_solve_ivp_on_random_scenarios() -> None:
     # The reference at 1e-12: at its default 1e-10 it is the less accurate of the two where
-    # heavy damping makes the slip stiff (up to 9e-6 there, against expm's answer).
+    # heavy damping makes the slip stiff (off by up to 8.5e-6 there; where checked against
+    # expm, the plant matched it).
     rng = np.random.default_rng(2026)
     visited: set[str] = set()
     worst = 0.0

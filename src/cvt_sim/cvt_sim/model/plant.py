@@ -596,8 +596,7 @@ class Plant:
         else:
             self._events_at_instant = 0
             self._left_at_instant = 1 << int(self.mode)
-            if not no_events:
-                self._chatter = 0  # an event after a piece of its own: the flip-flops were not in a row
+            self._chatter = 0  # an event after a piece of its own: the flip-flops were not in a row
         if self._events_at_instant > MAX_EVENTS_AT_ONE_INSTANT:
             raise RuntimeError(f"Zeno chattering: {MAX_EVENTS_AT_ONE_INSTANT} state events at "
                                f"t = {self.time!r} s in mode {self.mode.name}")
