@@ -61,17 +61,20 @@ def _driven(probe: Probe, ref: float, n: int, timeout: float = 30.0, since: int 
 def test_bad_pwm_commands_are_refused_and_nothing_recorded_is_lost(nodes: Nodes, probe: Probe,
                                                                    tmp_path: Path) -> None:
     nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=bad")
-    nodes.start("plant", "-p", "publish_rate_hz:=100.0", "-p", "realtime_min_subscribers:=2")
+    # A 0.5 s period: a good command stays inside the stale bound (2 periods) however
+    # long a loaded machine takes to deliver it (CI once refused one at 0.05 s).
+    nodes.start("plant", "-p", "publish_rate_hz:=100.0", "-p", "realtime_min_subscribers:=2",
+                "-p", "pwm_period:=0.5")
     pub = probe.node.create_publisher(PwmCommand, "/cvt/pwm_cmd", COMMAND_QOS)
     assert probe.spin_until(lambda: pub.get_subscription_count() >= 2 and len(probe.states) > 10, 20.0)
 
-    def cmd(on: float = 0.0003, period: float = 0.05, actuator: int = 1, dt: float = 0.0) -> PwmCommand:
+    def cmd(on: float = 0.0003, period: float = 0.5, actuator: int = 1, dt: float = 0.0) -> PwmCommand:
         m = PwmCommand(actuator=actuator, period=period, on_time=on, torque_reference=600.0)
         m.header.stamp = stamp_from_ns(probe.node.get_clock().now().nanoseconds + round(dt * 1e9))
         return m
     bad = {
-        "on_time": [cmd(on=0.06), cmd(on=-0.001), cmd(on=float("nan"))],   # duty > 1, < 0, NaN
-        "pwm_period": [cmd(period=0.0), cmd(period=-0.05)],
+        "on_time": [cmd(on=0.6), cmd(on=-0.001), cmd(on=float("nan"))],   # duty > 1, < 0, NaN
+        "pwm_period": [cmd(period=0.0), cmd(period=-0.5)],
         "actuator": [cmd(actuator=7)],
         "ahead": [cmd(dt=10.0)],                                          # far in the future
         "stale": [cmd(dt=-10.0)],                                         # long past
