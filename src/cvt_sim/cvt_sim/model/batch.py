@@ -34,6 +34,7 @@ them).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -352,6 +353,10 @@ def _newton(prop: ModePropagator, v0: FloatArray, hv: FloatArray, d0: FloatArray
     From the secant's root, Newton's steps on the exact v and its rate (d0 + hd . basis),
     kept inside the shrinking bracket (else bisection), to 1e-13 s.
     """
+    if v0.shape[0] <= _SCALAR_ROOTS:
+        return np.array([_newton_one(prop, float(v0[i]), hv[i].tolist(), float(d0[i]), hd[i].tolist(),
+                                     float(a[i]), float(b[i]), float(va[i]), float(vb[i]))
+                         for i in range(v0.shape[0])])
     neg_a = va < 0.0  # the sign on the bracket's left
     x = a + (b - a) * (va / (va - vb))
     for _ in range(60):
@@ -366,6 +371,33 @@ def _newton(prop: ModePropagator, v0: FloatArray, hv: FloatArray, d0: FloatArray
         inside = (newton >= a) & (newton <= b) & np.isfinite(newton)
         x_new = np.where(inside, newton, 0.5 * (a + b))
         done = bool(np.all((b - a <= 1e-13) | (np.abs(x_new - x) <= 1e-14)))
+        x = x_new
+        if done:
+            break
+    return x
+
+
+# Up to this many roots, :func:`_newton` runs one at a time in Python floats: a numpy
+# call costs more than a scalar step (a search's bound is one root, an event a few).
+_SCALAR_ROOTS = 2
+
+
+def _newton_one(prop: ModePropagator, v0: float, hv: list[float], d0: float, hd: list[float], a: float, b: float,
+                va: float, vb: float) -> float:
+    """:func:`_newton` for one root, the same steps in Python floats."""
+    neg_a = va < 0.0
+    x = a + (b - a) * (va / (va - vb))
+    for _ in range(60):
+        f = prop.basis(x)
+        v = v0 + sum(h * e for h, e in zip(hv, f, strict=True))
+        vd = d0 + sum(h * e for h, e in zip(hd, f, strict=True))
+        if (v < 0.0) == neg_a:
+            a = x
+        else:
+            b = x
+        newton = x - v / vd if vd != 0.0 else math.nan
+        x_new = newton if a <= newton <= b else 0.5 * (a + b)
+        done = b - a <= 1e-13 or abs(x_new - x) <= 1e-14
         x = x_new
         if done:
             break
@@ -467,7 +499,9 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     times[:, 0] = 0.0
     np.multiply(tau[:, None], unit[None, :], out=times[:, 1:-1])
     times[:, -1] = tau
-    fn = prop.basis_rows(times[:, 1:].ravel()).reshape(nb, m, q + 1).transpose(1, 0, 2)  # (m, nb, q + 1)
+    # One length for all (a period after the searched one): one row of basis values serves all.
+    fn = (prop.basis_rows(times[0, 1:]) if m > 1 and tau[0] == tau.min() == tau.max()  # (nb, q + 1)
+          else prop.basis_rows(times[:, 1:].ravel()).reshape(nb, m, q + 1).transpose(1, 0, 2))  # (m, nb, q + 1)
     hz = (z0 @ t.watch_op.T).reshape(m, -1, nb)
     base = z0 @ t.watch_full
     watch = np.empty((m, base.shape[1], q + 2))
@@ -476,7 +510,7 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     watch[:, :, 1:] += base[:, :, None]
     dev = watch[:, 0, 1:-1] - reference
     error_sq = (dev * dev) @ wunit * tau
-    z1 = z0 + np.matmul((z0 @ t.state_op.T).reshape(m, N_AUG, nb), fn[:, :, -1:])[:, :, 0]
+    z1 = z0 + np.matmul((z0 @ t.state_op.T).reshape(m, N_AUG, nb), fn[..., -1:])[:, :, 0]
     status = np.zeros(m, dtype=np.intp)
     if not t.events:
         return error_sq, z1, status, _Piece(hz, base, empty, empty, empty, empty, _NO_EVENT)
