@@ -186,7 +186,7 @@ def test_predictive_cost_counts_its_terminal_periods_in_batch_and_one_by_one_ali
     # The batch scores candidates as the one-by-one run does, terminal periods included.
     search = _HorizonSearch(plant, refs, period, lim, settings)
     us = np.linspace(1e-4, 2e-3, 7)
-    batch = search.costs(plant, 0, us, plan.on_times[1:])
+    batch = search.costs(search.root, 0, us, plan.on_times[1:])
     one_by_one = [search.run(plant, 0, [float(u), *plan.on_times[1:]])[0] for u in us]
     assert batch == pytest.approx(one_by_one, rel=1e-9)
     assert len({round(float(c), 3) for c in batch}) == len(us)  # candidates that differ, not one value

@@ -118,6 +118,19 @@ def solve_horizon(model: Plant, references: list[float], period: float, *,
     return Plan(plan, search.acts, list(references), period, best, time.perf_counter() - t_start, search.evals)
 
 
+@dataclass(eq=False)
+class _Prefix:
+    """Where a plan prefix ends: its last period's cost, the state there, and the plant there,
+    run only where a candidate after it must be predicted the sequential way."""
+
+    cost: float               # its last period's ∫(y - r)² [N^2*m^2*s]
+    state: FloatArray         # the augmented state at its end
+    plant: Plant | None       # the plant there (None until needed)
+    parent: _Prefix | None = None
+    j: int = -1               # its last period's index in the horizon
+    on: float = 0.0           # and on-time [s]
+
+
 class _HorizonSearch:
     """One solve: the exact predictions it runs, cached by plan prefix, and the descent over them."""
 
@@ -133,8 +146,9 @@ class _HorizonSearch:
         self.cap = model.params.max_spring_torque
         self.top_ref = max(abs(r) for r in references)
         self.evals = 0
-        # Each plan prefix's plant at its end, with the cost of its last period.
-        self.prefixes: dict[tuple[float, ...], tuple[float, Plant]] = {(): (0.0, model)}
+        # Each plan prefix's end: one batch prediction (a plant run only where that is not exact).
+        self.root = _Prefix(0.0, model.augmented_state(), model)
+        self.prefixes: dict[tuple[float, ...], _Prefix] = {(): self.root}
         self.highs: dict[tuple[int, int], float] = {}
 
     def run(self, start: Plant, j: int, ons: list[float]) -> tuple[float, Plant]:
@@ -175,7 +189,7 @@ class _HorizonSearch:
         limits, period = self.limits, self.period
         return limits.project(min(reach, limits.highest(period)), period)
 
-    def highest(self, start: Plant, j: int) -> float:
+    def highest(self, start: _Prefix, j: int) -> float:
         """Longest on-time worth searching in period j: the limits, and a torque bound.
 
         No pulse may wind the spring past its capacity, and none that winds it
@@ -185,16 +199,22 @@ class _HorizonSearch:
         """
         if self.acts[j] is Actuator.NONE:
             return 0.0
-        key = (id(start), j)  # starts are the prefixes' plants, alive for the whole solve
-        if key not in self.highs:
-            bound = min(self.cap, 2.0 * self.top_ref + 0.1 * self.cap)
-            # The batch rule for one state: its scan is vectorised, the sequential one's is not.
-            reach = threshold_on_times(self.model.tables, start.augmented_state()[None, :], self.acts[j], self.period,
-                                       math.copysign(bound, self.references[j]), margin=0.0)
-            self.highs[key] = min(self.limits.highest(self.period), float(reach[0]))
-        return self.highs[key]
+        self.highests([start], j)
+        return self.highs[(id(start), j)]
 
-    def costs(self, start: Plant, j: int, first: FloatArray, rest: list[float]) -> FloatArray:
+    def highests(self, starts: list[_Prefix], j: int) -> None:
+        """:meth:`highest` for each of ``starts`` of period j not known yet, in one batch scan."""
+        todo = list({id(s): s for s in starts if (id(s), j) not in self.highs}.values())
+        if not todo or self.acts[j] is Actuator.NONE:
+            return
+        bound = min(self.cap, 2.0 * self.top_ref + 0.1 * self.cap)
+        reach = threshold_on_times(self.model.tables, np.array([s.state for s in todo]), self.acts[j], self.period,
+                                   math.copysign(bound, self.references[j]), margin=0.0)
+        for s, r in zip(todo, reach.tolist(), strict=True):
+            # Keyed by the start's identity: starts are the prefixes, alive for the whole solve.
+            self.highs[(id(s), j)] = min(self.limits.highest(self.period), r)
+
+    def costs(self, start: _Prefix, j: int, first: FloatArray, rest: list[float]) -> FloatArray:
         """:meth:`run`'s cost for each on-time of ``first`` in period j (``rest`` after it), in one batch.
 
         Batched (:mod:`.batch`) where the two-piece prediction holds; a candidate with a
@@ -202,7 +222,7 @@ class _HorizonSearch:
         """
         m = first.size
         tables, params, period = self.model.tables, self.model.params, self.period
-        z = np.broadcast_to(start.augmented_state(), (m, N_AUG))
+        z = np.broadcast_to(start.state, (m, N_AUG))
         total = np.zeros(m)
         exact = np.ones(m, dtype=bool)
         ons: list[FloatArray | float] = [first, *rest]
@@ -222,10 +242,10 @@ class _HorizonSearch:
                 z[:, TOUT] = roadload.load_torques(params, z[:, W3])
         self.evals += m * len(steps)
         for i in np.flatnonzero(~exact).tolist():
-            total[i] = self.run(start, j, [float(first[i]), *rest])[0]
+            total[i] = self.run(self.plant_at(start), j, [float(first[i]), *rest])[0]
         return total
 
-    def interior(self, j: int, start: Plant, rest: list[float], guess: float | None = None,
+    def interior(self, j: int, start: _Prefix, rest: list[float], guess: float | None = None,
                  extra: tuple[float, ...] = ()) -> tuple[list[tuple[float, float]], list[float]]:
         """(cost, u) of the best pulse in [min_dwell, highest] for period j, and the costs of the
         on-times ``extra`` (outside that interval or not), taken in the search's first batch.
@@ -277,23 +297,54 @@ class _HorizonSearch:
                     plan[j], best = u, head + c
         return (self.chain_cost(first, plan) if best is None else best), plan
 
-    def prefix(self, key: tuple[float, ...]) -> tuple[float, Plant]:
-        """(cost of the last period, plant at the end) of the plan prefix ``key``, run once per solve."""
-        if key not in self.prefixes:
-            self.prefixes[key] = self.run_plain(self.prefix(key[:-1])[1], len(key) - 1, [key[-1]])
-        return self.prefixes[key]
+    def prefix(self, key: tuple[float, ...]) -> _Prefix:
+        """The end of the plan prefix ``key``, predicted once per solve (:meth:`extend`)."""
+        pre = self.prefixes.get(key)
+        if pre is None:
+            self.extend(key[:-1], [key[-1]])
+            pre = self.prefixes[key]
+        return pre
 
-    def prefix_at(self, j: int, plan: list[float]) -> Plant:
-        return self.prefix(tuple(plan[:j]))[1]
+    def extend(self, head: tuple[float, ...], ons: list[float]) -> None:
+        """The prefixes ``head`` + (u,) for each u of ``ons`` not known yet, in one batch call;
+        each the batch does not model (a state event it leaves to the plant) on the plant."""
+        todo = [u for u in dict.fromkeys(ons) if (*head, u) not in self.prefixes]
+        if not todo:
+            return
+        parent, j = self.prefix(head), len(head)
+        act, ref = self.acts[j], self.references[j]
+        on = np.array(todo) if act is not Actuator.NONE else np.zeros(len(todo))
+        b = predict_periods(self.model.tables, parent.state, act, on, self.period, ref)
+        self.evals += len(todo)
+        params = self.model.params
+        if params.road_load_active:  # as in costs(): the load torque updated at the period's end
+            b.end[:, TOUT] = roadload.load_torques(params, b.end[:, W3])
+        for i, u in enumerate(todo):
+            if b.exact[i]:
+                pre = _Prefix(float(b.error_sq[i]), b.end[i].copy(), None, parent, j, float(on[i]))
+            else:
+                cost, p = self.run_plain(self.plant_at(parent), j, [float(on[i])])
+                pre = _Prefix(cost, p.augmented_state(), p, parent, j, float(on[i]))
+            self.prefixes[(*head, u)] = pre
+
+    def plant_at(self, pre: _Prefix) -> Plant:
+        """The plant at a prefix's end, run from its parent's the first time it is asked for."""
+        if pre.plant is None:
+            assert pre.parent is not None  # the root has the model
+            pre.plant = self.run_plain(self.plant_at(pre.parent), pre.j, [pre.on])[1]
+        return pre.plant
+
+    def prefix_at(self, j: int, plan: list[float]) -> _Prefix:
+        return self.prefix(tuple(plan[:j]))
 
     def chain_cost(self, first: int, plan: list[float], stop: int | None = None) -> float:
         """Cost of periods first..stop - 1 of ``plan`` from the cached prefixes; to the horizon's
         end (and the terminal cost) where ``stop`` is None."""
         total = 0.0
         for i in range(first, self.n if stop is None else stop):
-            total += self.prefix(tuple(plan[:i + 1]))[0]
-        if stop is None and self.acts[-1] is not Actuator.NONE:
-            total += self.tail(self.prefix_at(self.n, plan))
+            total += self.prefix(tuple(plan[:i + 1])).cost
+        if stop is None and self.acts[-1] is not Actuator.NONE and self.settings.terminal_periods:
+            total += self.tail(self.plant_at(self.prefix_at(self.n, plan)))
         return total
 
     def start_plan(self, warm: list[float] | None) -> list[float]:
@@ -306,7 +357,7 @@ class _HorizonSearch:
             elif warm is not None and j < len(warm):
                 u = warm[j]
             else:
-                u = threshold_on_time(start, self.references[j], margin=0.0, period=self.period,
+                u = threshold_on_time(self.plant_at(start), self.references[j], margin=0.0, period=self.period,
                                       actuator=self.acts[j])
             plan.append(self.limits.project(min(u, self.highest(start, j)), self.period)
                         if self.acts[j] is not Actuator.NONE else 0.0)
@@ -320,14 +371,17 @@ class _HorizonSearch:
         if self.acts[0] is Actuator.NONE:
             branches.append(self.descend(plan, 0))
         else:
-            pulses, (skip,) = self.interior(0, self.model, plan[1:], plan[0], extra=(0.0,))
+            pulses, (skip,) = self.interior(0, self.root, plan[1:], plan[0], extra=(0.0,))
             if self.n == 1:
                 return min([(skip, [0.0]), *((c, [u]) for c, u in pulses)])
             # The branch that looks better with the rest of the plan held goes first. The other
             # is not searched where its first period alone costs more than that branch in all
             # (no period costs less than 0): it could not win, so the answer is the same.
-            for _, u0 in sorted([(skip, 0.0), *pulses[:1]]):
-                head = self.prefix((u0,))[0]
+            order = sorted([(skip, 0.0), *pulses[:1]])
+            self.extend((), [u0 for _, u0 in order])  # both first periods in one batch,
+            self.highests([self.prefix((u0,)) for _, u0 in order], 1)  # and their second's bounds
+            for _, u0 in order:
+                head = self.prefix((u0,)).cost
                 if branches and head > min(branches)[0]:
                     continue
                 rest_cost, trial = self.descend([u0, *plan[1:]], 1)
