@@ -61,7 +61,7 @@ from ..model.switching import LIMIT_FIELDS, PERIOD_FIELDS
 from ..wire.convert import StateSample, Wire, stamp_ns, state_sample
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, ros_time, run_node, take_queued
 from .diagnostics import DiagnosticsPublisher
-from .qos import COMMAND_QOS, LATEST_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
+from .qos import COMMAND_QOS, LATEST_QOS, QUIET_PUB, QUIET_SUB, REALTIME_CONTROL_QOS, STREAM_QOS
 from .ready import ReadyMarker
 
 PREVIEW_KEEP = 2.0  # [s] of points kept from earlier previews
@@ -160,7 +160,7 @@ class ControllerNode(CvtNode):
         self.epoch: int | None = None  # the plant's stamp at simulated time 0 [ns]
         self.current = PwmCommand(period=self.params.pwm_period)
         self.log = RateLimitedLog(self)
-        self.pub = self.create_publisher(PwmCommandMsg, "/cvt/pwm_cmd", COMMAND_QOS)
+        self.pub = self.create_publisher(PwmCommandMsg, "/cvt/pwm_cmd", COMMAND_QOS, event_callbacks=QUIET_PUB)
         self.unsent: PwmCommandMsg | None = None  # a command waiting for the plant's reader to match
         self.unsent_timer: Timer | None = None
         self.unsent_since = 0.0  # when the held command was held [monotonic s]
@@ -173,7 +173,8 @@ class ControllerNode(CvtNode):
         # Raw, and drained whole on each wake-up: one executor round per message cost more
         # than everything else the controller does (in lockstep, twenty thousand a second).
         self.wire = Wire()
-        self.state_sub = self.create_subscription(PlantState, "/cvt/state", self.on_state_data, control, raw=True)
+        self.state_sub = self.create_subscription(PlantState, "/cvt/state", self.on_state_data, control, raw=True,
+                                                  event_callbacks=QUIET_SUB)
         self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
         self.create_subscription(TorquePreview, "/cvt/torque_preview", self.on_preview,
                                  LATEST_QOS if self.sim_time else REALTIME_CONTROL_QOS)

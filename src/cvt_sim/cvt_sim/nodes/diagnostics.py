@@ -9,6 +9,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from ..health import Status
+from .qos import QUIET_PUB
 
 PERIOD = 1.0  # [s] of wall time between reports (steady: a lockstep plant's /clock may stand still)
 HARDWARE_ID = "cvt_sim"
@@ -20,7 +21,7 @@ class DiagnosticsPublisher:
     def __init__(self, node: Node, report: Callable[[], Status]) -> None:
         self.node = node
         self.report = report
-        self.pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10, event_callbacks=QUIET_PUB)
         self.timer = node.create_timer(PERIOD, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def publish(self) -> None:

@@ -65,7 +65,7 @@ from ..timing import OverloadPolicy
 from ..wire.convert import Wire, command_from_msg, stamp_ns
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, run_node
 from .diagnostics import DiagnosticsPublisher
-from .qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_STREAM_QOS, REALTIME_CONTROL_QOS, STREAM_QOS
+from .qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_STREAM_QOS, QUIET_PUB, REALTIME_CONTROL_QOS, STREAM_QOS
 from .ready import waiting_for
 
 if TYPE_CHECKING:
@@ -133,13 +133,14 @@ class Streams:
 
     def __init__(self, node: CvtNode, lockstep: bool) -> None:
         qos = LOCKSTEP_STREAM_QOS if lockstep else STREAM_QOS
-        self.joint = node.create_publisher(JointState, "/cvt/joint_states", qos)
-        self.torque = node.create_publisher(Float64, "/cvt/spring_torque", qos)
-        self.state = node.create_publisher(PlantState, "/cvt/state", qos)
-        self.cycle = node.create_publisher(CycleReport, "/cvt/cycle", qos)
-        self.clock = node.create_publisher(Clock, "/clock", qos) if lockstep else None
+        quiet = QUIET_PUB
+        self.joint = node.create_publisher(JointState, "/cvt/joint_states", qos, event_callbacks=quiet)
+        self.torque = node.create_publisher(Float64, "/cvt/spring_torque", qos, event_callbacks=quiet)
+        self.state = node.create_publisher(PlantState, "/cvt/state", qos, event_callbacks=quiet)
+        self.cycle = node.create_publisher(CycleReport, "/cvt/cycle", qos, event_callbacks=quiet)
+        self.clock = node.create_publisher(Clock, "/clock", qos, event_callbacks=quiet) if lockstep else None
         # The run's parameters, latched: recorders keep them, replay --resimulate uses them.
-        self.params = node.create_publisher(String, "/cvt/parameters", LATCHED_QOS)
+        self.params = node.create_publisher(String, "/cvt/parameters", LATCHED_QOS, event_callbacks=quiet)
 
     def all(self) -> list[Any]:
         return [p for p in (self.params, self.joint, self.torque, self.state, self.cycle, self.clock)

@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# No QoS event handlers. rclpy gives every publisher and subscription two by default
+# (a warning for an incompatible QoS or type), and an executor visits each on every
+# wake-up: ~6 us a handler a round, a third of a 1 kHz reader's executor cost. Our
+# own streams and markers go without (the other side's handler still warns); the
+# readers other nodes write to (commands, setpoints, previews) keep theirs.
+QUIET_PUB = PublisherEventCallbacks(use_default_callbacks=False)
+QUIET_SUB = SubscriptionEventCallbacks(use_default_callbacks=False)
 
 # Samples and reports: reliable so recorders and tests see every one; a deep
 # queue absorbs bursts (a late real-time wake-up publishes its backlog at once).

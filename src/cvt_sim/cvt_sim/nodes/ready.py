@@ -28,6 +28,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Empty
 
+from .qos import QUIET_SUB
+
 READERS_TOPIC = "/cvt/readers"
 READY_TOPIC = "/cvt/ready"
 _MARKER_QOS = QoSProfile(depth=1)
@@ -43,13 +45,13 @@ class ReadyMarker:
         self._subscriptions = subscriptions
         self._also = also
         self.ready = False
-        node.create_subscription(Empty, READERS_TOPIC, lambda m: None, _MARKER_QOS)
+        node.create_subscription(Empty, READERS_TOPIC, lambda m: None, _MARKER_QOS, event_callbacks=QUIET_SUB)
         self._timer = node.create_timer(0.02, self._check, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _check(self) -> None:
         subs = self._subscriptions()
         if subs and all(s.get_publisher_count() > 0 for s in subs) and (self._also is None or self._also()):
-            self._node.create_subscription(Empty, READY_TOPIC, lambda m: None, _MARKER_QOS)
+            self._node.create_subscription(Empty, READY_TOPIC, lambda m: None, _MARKER_QOS, event_callbacks=QUIET_SUB)
             self._node.destroy_timer(self._timer)
             self.ready = True
 
