@@ -166,12 +166,16 @@ class LockstepClock:
             live = node.live()
         finish = node.wire.finish_state
         send = self._send
+        joint, torque, state = s.read()  # streams nobody reads are not published (Streams.read)
         for i in range(len(m.times_ns)):
             if gen != self.gen or not node.running:
                 return  # reset while it went out (gen is bumped under the lock): the rest is of the run before
-            send(s.joint, m.joint_states[i])
-            send(s.torque, m.spring_torque[i])
-            send(s.state, finish(m.state[i], *live))
+            if joint:
+                send(s.joint, m.joint_states[i])
+            if torque:
+                send(s.torque, m.spring_torque[i])
+            if state:
+                send(s.state, finish(m.state[i], *live))
             send(s.clock, m.clock[i])
             self.published_samples += 1
             if rtf > 0:

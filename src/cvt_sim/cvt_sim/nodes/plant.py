@@ -149,6 +149,16 @@ class Streams:
     def samples(self) -> list[Any]:
         return [p for p in (self.joint, self.torque, self.state, self.cycle, self.clock) if p is not None]
 
+    def read(self) -> tuple[bool, bool, bool]:
+        """Which per-sample streams (joint states, spring torque, state) have a reader now.
+
+        A stream nobody reads is not published (each publish costs ~10-20 us of the
+        publishing thread); the clocks look once a period, so a reader that joins gets
+        the samples from the next period on.
+        """
+        return (self.joint.get_subscription_count() > 0, self.torque.get_subscription_count() > 0,
+                self.state.get_subscription_count() > 0)
+
     def readers_matched(self, node: CvtNode) -> bool:
         """Every reader the graph shows on each sample stream is matched to its writer.
 

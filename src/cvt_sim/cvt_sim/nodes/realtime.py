@@ -85,6 +85,7 @@ class RealtimeClock:
         self.just_published = threading.Event()  # set by each sample published: the planner's cue
         self.publish_failures = 0        # messages a writer refused (a reader too far behind)
         self.busy = (0.0, 0.0)           # the publishing thread's (CPU, wall) time while it ran [s]
+        self.reading = (True, True, True)  # which sample streams have readers (Streams.read), once a period
         self.publisher = threading.Thread(target=self._guarded, args=(self._publish_loop,), name="cvt-publish",
                                           daemon=True)
         self.planner = threading.Thread(target=self._guarded, args=(self._plan_loop,), name="cvt-plan",
@@ -321,13 +322,18 @@ class RealtimeClock:
         if kind == "cycle":
             self._send(s.cycle, p.msgs.cycle)
             self.published_cycles += 1
+            self.reading = s.read()  # for the next period: streams nobody reads are not published
             return
         deadline = self.wall0 + p.times[i] / 1e9
         woke = time.monotonic() - deadline
         m = p.msgs
-        self._send(s.joint, m.joint_states[i])
-        self._send(s.torque, m.spring_torque[i])
-        self._send(s.state, self.node.wire.finish_state(m.state[i], *live))
+        joint, torque, state = self.reading
+        if joint:
+            self._send(s.joint, m.joint_states[i])
+        if torque:
+            self._send(s.torque, m.spring_torque[i])
+        if state:
+            self._send(s.state, self.node.wire.finish_state(m.state[i], *live))
         self.published_samples += 1
         self.just_published.set()
         now = time.monotonic()
