@@ -18,7 +18,7 @@ import pytest
 
 pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
-from nodes_harness import Nodes, Probe, exe
+from nodes_harness import Nodes, Probe, exe, start_lockstep_loop
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
@@ -346,3 +346,31 @@ def test_a_controller_waiting_for_its_setpoint_holds_the_real_time_plant_until_i
     assert first[1].torque_reference == 600.0 and first[1].actuator == 1, [(c.torque_reference, c.actuator)
                                                                           for c in first]
     probe.close()
+
+
+@pytest.mark.parametrize("clock", ["realtime", "lockstep"])
+def test_a_reader_that_joins_mid_run_gets_the_streams_nobody_read_before(nodes: Nodes, probe: Probe,
+                                                                         clock: str) -> None:
+    """The plant skips a per-sample stream without a reader (Streams.read); one that joins
+    gets it from the next period on, the same samples the state carries."""
+    from sensor_msgs.msg import JointState
+
+    from cvt_sim.nodes.qos import STREAM_QOS
+
+    if clock == "lockstep":
+        start_lockstep_loop(nodes, probe)
+    else:
+        nodes.start("plant", "-p", "publish_rate_hz:=100.0")
+    assert probe.spin_until(lambda: len(probe.states) > 30, 30.0), nodes.log("plant")[-2000:]
+    joints: list[Any] = []
+    torques: list[float] = []
+    probe.node.create_subscription(JointState, "/cvt/joint_states", joints.append, STREAM_QOS)
+    probe.node.create_subscription(Float64, "/cvt/spring_torque", lambda m: torques.append(m.data), STREAM_QOS)
+    assert probe.spin_until(lambda: len(joints) >= 20 and len(torques) >= 20, 30.0), (len(joints), len(torques))
+    assert probe.spin_until(lambda: stamp_ns(joints[-1]) in {stamp_ns(s) for s in probe.states}, 10.0)
+    states = {stamp_ns(s): s for s in probe.states}
+    matched = [(j, states[stamp_ns(j)]) for j in joints if stamp_ns(j) in states]
+    assert len(matched) >= 10
+    for j, s in matched:
+        assert list(j.velocity) == [s.flywheel_speed, s.spring_input_speed, s.output_speed]
+    assert all(np.isfinite(torques))
