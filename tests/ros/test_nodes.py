@@ -374,3 +374,26 @@ def test_a_reader_that_joins_mid_run_gets_the_streams_nobody_read_before(nodes: 
     for j, s in matched:
         assert list(j.velocity) == [s.flywheel_speed, s.spring_input_speed, s.output_speed]
     assert all(np.isfinite(torques))
+
+
+def test_a_node_that_exits_leaves_no_shared_memory_behind(nodes: Nodes, probe: Probe) -> None:
+    """A clean exit deletes the node's DDS participant, and with it Fast DDS's shared-memory
+    segment (/dev/shm/fastdds_<guid>; the per-port segments are shared, and not judged)."""
+    import os
+    import signal
+
+    shm = Path("/dev/shm")
+
+    def segments() -> set[str]:
+        return {p.name for p in shm.glob("fastdds_*") if not p.name.startswith("fastdds_port")}
+
+    for name in ("plant", "controller"):
+        before = segments()
+        p = nodes.start(name, "-p", "publish_rate_hz:=100.0") if name == "plant" else nodes.start(name)
+        assert probe.spin_until(lambda: bool(segments() - before), 20.0) or pytest.skip(
+            "no Fast DDS shared-memory segment appeared (another transport)")
+        probe.spin_until(lambda: False, 1.0)
+        nodes.procs.pop(name)
+        os.killpg(p.pid, signal.SIGINT)
+        assert p.wait(timeout=30) == 0, nodes.log(name)[-2000:]
+        assert not segments() - before, (name, sorted(segments() - before))

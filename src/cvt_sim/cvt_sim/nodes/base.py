@@ -247,5 +247,12 @@ def run_node(make: Callable[[], CvtNode], name: str, args: list[str] | None = No
             node.stop()  # background threads first, before their publishers go
             node.destroy_node()
         rclpy.try_shutdown()
-    if node is not None and node.exit_code:
-        raise SystemExit(node.exit_code)
+        exit_code = node.exit_code if node is not None else 0
+        # What gc.freeze() kept out of the collector's sight is collected now: a cycle
+        # among those objects held the context, whose DDS participant then outlived the
+        # process, its shared-memory segments left in /dev/shm (0.5 MB a run and more).
+        node = None
+        gc.unfreeze()
+        gc.collect()
+    if exit_code:
+        raise SystemExit(exit_code)
