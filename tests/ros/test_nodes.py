@@ -390,8 +390,8 @@ def test_a_node_that_exits_leaves_no_shared_memory_behind(nodes: Nodes, probe: P
     for name in ("plant", "controller"):
         before = segments()
         p = nodes.start(name, "-p", "publish_rate_hz:=100.0") if name == "plant" else nodes.start(name)
-        assert probe.spin_until(lambda: bool(segments() - before), 20.0) or pytest.skip(
-            "no Fast DDS shared-memory segment appeared (another transport)")
+        if not probe.spin_until(lambda: bool(segments() - before), 20.0):
+            pytest.skip("no Fast DDS shared-memory segment appeared (another transport)")
         probe.spin_until(lambda: False, 1.0)
         nodes.procs.pop(name)
         os.killpg(p.pid, signal.SIGINT)
