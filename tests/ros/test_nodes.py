@@ -378,14 +378,16 @@ def test_a_reader_that_joins_mid_run_gets_the_streams_nobody_read_before(nodes: 
 
 def test_a_node_that_exits_leaves_no_shared_memory_behind(nodes: Nodes, probe: Probe) -> None:
     """A clean exit deletes the node's DDS participant, and with it Fast DDS's shared-memory
-    segment (/dev/shm/fastdds_<guid>; the per-port segments are shared, and not judged)."""
+    segment (/dev/shm/fastdds_<guid>, Fast DDS 2 on Jazzy: fastrtps_<guid>; the per-port
+    segments are shared, and not judged)."""
     import os
     import signal
 
     shm = Path("/dev/shm")
 
     def segments() -> set[str]:
-        return {p.name for p in shm.glob("fastdds_*") if not p.name.startswith("fastdds_port")}
+        return {p.name for prefix in ("fastdds_", "fastrtps_") for p in shm.glob(prefix + "*")
+                if not p.name.startswith(prefix + "port")}
 
     for name in ("plant", "controller"):
         before = segments()
