@@ -127,8 +127,9 @@ class _Prefix:
     state: FloatArray         # the augmented state at its end
     plant: Plant | None       # the plant there (None until needed)
     parent: _Prefix | None = None
-    j: int = -1               # its last period's index in the horizon
+    j: int = -1               # its last period's index in the horizon (the root: -1)
     on: float = 0.0           # and on-time [s]
+    high: float | None = None  # the next period's on-time bound [s] (_HorizonSearch.highest)
 
 
 class _HorizonSearch:
@@ -149,7 +150,6 @@ class _HorizonSearch:
         # Each plan prefix's end: one batch prediction (a plant run only where that is not exact).
         self.root = _Prefix(0.0, model.augmented_state(), model)
         self.prefixes: dict[tuple[float, ...], _Prefix] = {(): self.root}
-        self.highs: dict[tuple[int, int], float] = {}
 
     def run(self, start: Plant, j: int, ons: list[float]) -> tuple[float, Plant]:
         """Cost of periods j.. from ``start`` with on-times ``ons`` (for j, j+1, ...), and the end plant;
@@ -189,30 +189,34 @@ class _HorizonSearch:
         limits, period = self.limits, self.period
         return limits.project(min(reach, limits.highest(period)), period)
 
-    def highest(self, start: _Prefix, j: int) -> float:
-        """Longest on-time worth searching in period j: the limits, and a torque bound.
+    def highest(self, start: _Prefix) -> float:
+        """Longest on-time worth searching in the period after ``start``: the limits, and a torque bound.
 
         No pulse may wind the spring past its capacity, and none that winds it
         past twice the largest reference (plus a margin) can lower the error:
         the search stops at the on-time (an exact root) that reaches either.
         A pulse that never gets there (an emptied flywheel) may use the limit.
         """
-        if self.acts[j] is Actuator.NONE:
+        if self.acts[start.j + 1] is Actuator.NONE:
             return 0.0
-        self.highests([start], j)
-        return self.highs[(id(start), j)]
+        self.highests([start])
+        assert start.high is not None
+        return start.high
 
-    def highests(self, starts: list[_Prefix], j: int) -> None:
-        """:meth:`highest` for each of ``starts`` of period j not known yet, in one batch scan."""
-        todo = list({id(s): s for s in starts if (id(s), j) not in self.highs}.values())
-        if not todo or self.acts[j] is Actuator.NONE:
+    def highests(self, starts: list[_Prefix]) -> None:
+        """:meth:`highest` for each of ``starts`` (of one period) not known yet, in one batch scan."""
+        todo = list({id(s): s for s in starts if s.high is None}.values())
+        if not todo:
+            return
+        j = todo[0].j + 1
+        assert all(s.j + 1 == j for s in todo)
+        if self.acts[j] is Actuator.NONE:
             return
         bound = min(self.cap, 2.0 * self.top_ref + 0.1 * self.cap)
         reach = threshold_on_times(self.model.tables, np.array([s.state for s in todo]), self.acts[j], self.period,
                                    math.copysign(bound, self.references[j]), margin=0.0)
         for s, r in zip(todo, reach.tolist(), strict=True):
-            # Keyed by the start's identity: starts are the prefixes, alive for the whole solve.
-            self.highs[(id(s), j)] = min(self.limits.highest(self.period), r)
+            s.high = min(self.limits.highest(self.period), r)
 
     def costs(self, start: _Prefix, j: int, first: FloatArray, rest: list[float]) -> FloatArray:
         """:meth:`run`'s cost for each on-time of ``first`` in period j (``rest`` after it), in one batch.
@@ -255,7 +259,7 @@ class _HorizonSearch:
         present u) adds a grid around it to the first (:func:`.control.minimize_on_grids`).
         """
         limits, settings, period = self.limits, self.settings, self.period
-        lo, hi = max(limits.min_dwell, 0.0), self.highest(start, j)
+        lo, hi = max(limits.min_dwell, 0.0), self.highest(start)
         extras = np.array(extra, dtype=float)
         taken: list[float] = []
 
@@ -359,7 +363,7 @@ class _HorizonSearch:
             else:
                 u = threshold_on_time(self.plant_at(start), self.references[j], margin=0.0, period=self.period,
                                       actuator=self.acts[j])
-            plan.append(self.limits.project(min(u, self.highest(start, j)), self.period)
+            plan.append(self.limits.project(min(u, self.highest(start)), self.period)
                         if self.acts[j] is not Actuator.NONE else 0.0)
         return plan
 
@@ -379,7 +383,7 @@ class _HorizonSearch:
             # (no period costs less than 0): it could not win, so the answer is the same.
             order = sorted([(skip, 0.0), *pulses[:1]])
             self.extend((), [u0 for _, u0 in order])  # both first periods in one batch,
-            self.highests([self.prefix((u0,)) for _, u0 in order], 1)  # and their second's bounds
+            self.highests([self.prefix((u0,)) for _, u0 in order])  # and their second's bounds
             for _, u0 in order:
                 head = self.prefix((u0,)).cost
                 if branches and head > min(branches)[0]:
