@@ -388,6 +388,7 @@ def test_a_lockstep_command_waits_until_every_reader_in_the_graph_is_matched(nod
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from cvt_sim.nodes.qos import STREAM_QOS
+    from cvt_sim.nodes.topics import PERIOD_STATE
     from cvt_sim_interfaces.msg import PlantState
 
     got: list[float] = []
@@ -395,7 +396,7 @@ def test_a_lockstep_command_waits_until_every_reader_in_the_graph_is_matched(nod
     never = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
     probe.node.create_subscription(PwmCommand, "/cvt/pwm_cmd", lambda m: None, never)
-    state = probe.node.create_publisher(PlantState, "/cvt/state", STREAM_QOS)
+    state = probe.node.create_publisher(PlantState, PERIOD_STATE, STREAM_QOS)  # as the plant, to the controller
     nodes.start("controller", "-p", "use_sim_time:=true")
     assert probe.spin_until(lambda: state.get_subscription_count() > 0
                             and probe.setpoint_pub.get_subscription_count() > 0, 20.0), nodes.log("controller")

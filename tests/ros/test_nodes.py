@@ -376,6 +376,39 @@ def test_a_reader_that_joins_mid_run_gets_the_streams_nobody_read_before(nodes: 
     assert all(np.isfinite(torques))
 
 
+@pytest.mark.parametrize("clock", ["realtime", "lockstep"])
+def test_the_period_state_is_each_periods_first_state_sample(nodes: Nodes, probe: Probe, clock: str) -> None:
+    """/cvt/period_state carries, once a period, the same message as the period's first sample
+    on /cvt/state (the controller answers it); a recorder leaves it out by default."""
+    from cvt_sim.nodes.qos import STREAM_QOS
+    from cvt_sim.nodes.recorder import SETTINGS
+    from cvt_sim.nodes.topics import PERIOD_STATE, wanted
+    from cvt_sim_interfaces.msg import PlantState
+
+    firsts: list[Any] = []
+    probe.node.create_subscription(PlantState, PERIOD_STATE, firsts.append, STREAM_QOS)
+    if clock == "lockstep":
+        start_lockstep_loop(nodes, probe)  # 200 Hz samples: ten a period at the controller's 50 ms
+    else:
+        nodes.start("plant", "-p", "publish_rate_hz:=100.0")  # five a period
+    assert probe.spin_until(lambda: len(firsts) >= 12 and len(probe.states) > 60, 30.0), \
+        (len(firsts), len(probe.states), nodes.log("plant")[-2000:])
+    done = {s.period_index for s in probe.states if s.period_index < probe.states[-1].period_index}
+    by_period: dict[int, list[Any]] = {}
+    for s in probe.states:
+        by_period.setdefault(s.period_index, []).append(s)
+    judged = [f for f in firsts if f.period_index in done]
+    assert len(judged) >= 8
+    assert len({f.period_index for f in firsts}) == len(firsts), "a period's state went out twice"
+    for f in judged:
+        first = min(by_period[f.period_index], key=stamp_ns)
+        assert len(by_period[f.period_index]) > 1
+        assert f == first, (f, first)  # the same message, field for field
+    defaults = {f.name: f.default for f in SETTINGS}
+    assert not wanted(PERIOD_STATE, defaults["topics"], defaults["exclude_topics"])
+    assert wanted("/cvt/state", defaults["topics"], defaults["exclude_topics"])
+
+
 def test_a_node_that_exits_leaves_no_shared_memory_behind(nodes: Nodes, probe: Probe) -> None:
     """A clean exit deletes the node's DDS participant, and with it Fast DDS's shared-memory
     segment (/dev/shm/fastdds_<guid>, Fast DDS 2 on Jazzy: fastrtps_<guid>; the per-port

@@ -403,7 +403,8 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
 
     record = not args.no_record
     bag = Path(args.bag_dir) / datetime.now().strftime("demo_%Y%m%d_%H%M%S")
-    # The plant's /cvt/state readers: controller, this monitor (and the recorder, the live view).
+    # The plant's state readers: controller (/cvt/period_state), this monitor (and the recorder, the
+    # live view) (/cvt/state).
     cmds = node_commands(args, bag, 2 + record + (args.live_view is not None))
     # Ctrl-C (or SIGTERM) sets a flag: the run then stops its nodes, the recorder
     # last, and prints what it has (rclpy's own handler would tear the context down).

@@ -3,8 +3,9 @@
 Subscribes ``/cvt/torque_setpoint`` (std_msgs/Float64, N*m: positive drives
 through the clutch, negative brakes regeneratively through the brake, zero
 releases both), ``/cvt/torque_preview`` (TorquePreview: the reference
-ahead, for ``predictive``) and ``/cvt/state``. On the first sample of each
-period it predicts, with the exact model and the measured state, the state
+ahead, for ``predictive``) and ``/cvt/period_state`` (``state_topic``: the
+plant's first state sample of each period, as on ``/cvt/state``). On the
+first sample of each period it predicts, with the exact model and the measured state, the state
 at the next period boundary and sends the command for that period, chosen
 by ``strategy`` (cvt_sim.model.strategy):
 
@@ -63,6 +64,7 @@ from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, r
 from .diagnostics import DiagnosticsPublisher
 from .qos import COMMAND_QOS, LATEST_QOS, QUIET_PUB, QUIET_SUB, REALTIME_CONTROL_QOS, STREAM_QOS
 from .ready import ReadyMarker
+from .topics import PERIOD_STATE
 
 PREVIEW_KEEP = 2.0  # [s] of points kept from earlier previews
 # [s] of wall time a lockstep answer waits for a preview reaching its reference: a
@@ -85,6 +87,9 @@ NODE_FIELDS: tuple[FieldSpec, ...] = (
     FieldSpec("wait_for_setpoint", "", "real time: hold the plant's clock until a setpoint has arrived, for a "
               "launch that starts a setpoint node (lockstep waits for the first reference anyway)", kind=bool,
               default=False, read_only=True),
+    FieldSpec("state_topic", "", "the plant's state to answer (PlantState): /cvt/period_state carries each "
+              "period's first sample alone; /cvt/state every sample (twenty to fifty a period to screen)",
+              kind=str, choices=(PERIOD_STATE, "/cvt/state"), default=PERIOD_STATE, read_only=True),
 )
 
 
@@ -173,8 +178,8 @@ class ControllerNode(CvtNode):
         # Raw, and drained whole on each wake-up: one executor round per message cost more
         # than everything else the controller does (in lockstep, twenty thousand a second).
         self.wire = Wire()
-        self.state_sub = self.create_subscription(PlantState, "/cvt/state", self.on_state_data, control, raw=True,
-                                                  event_callbacks=QUIET_SUB)
+        self.state_sub = self.create_subscription(PlantState, own["state_topic"], self.on_state_data, control,
+                                                  raw=True, event_callbacks=QUIET_SUB)
         self.create_subscription(Float64, "/cvt/torque_setpoint", self.on_setpoint, LATEST_QOS)
         self.create_subscription(TorquePreview, "/cvt/torque_preview", self.on_preview,
                                  LATEST_QOS if self.sim_time else REALTIME_CONTROL_QOS)

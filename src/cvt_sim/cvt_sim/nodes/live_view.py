@@ -2,7 +2,8 @@
 
 Reads every topic matching ``topics`` (shell patterns; default every
 ``/cvt/*`` topic, ``/clock`` and ``/diagnostics``, also topics that appear
-later) as the wire carries it, and offers each as a Foxglove channel: ``cdr``
+later; none matching ``exclude_topics``, by default ``/cvt/period_state``,
+a repeat of ``/cvt/state``) as the wire carries it, and offers each as a Foxglove channel: ``cdr``
 encoding with the full ``ros2msg`` schema, as a rosbag2 MCAP bag holds it, so
 the shipped layout (``viewing/foxglove_layout.json``) shows a live run as it
 shows a bag. In Foxglove: Open connection, Foxglove WebSocket,
@@ -33,11 +34,12 @@ from ..model.params import FieldSpec
 from ..wire.msgdefs import full_definition, normalize
 from .base import CvtNode, run_node, take_queued
 from .qos import LATCHED_QOS, VIEWER_QOS
-from .topics import KNOWN_TOPICS, get_message, new_offered, wanted
+from .topics import EXCLUDE_TOPICS, KNOWN_TOPICS, get_message, new_offered, wanted
 
 SETTINGS: tuple[FieldSpec, ...] = (
     FieldSpec("topics", "", "topic patterns to offer (fnmatch); every matching topic, also later ones",
               kind=list, default=["/cvt/*", "/clock", "/diagnostics"], read_only=True),
+    EXCLUDE_TOPICS,
     FieldSpec("host", "", "address the WebSocket server listens on (0.0.0.0: every interface)", kind=str,
               default="127.0.0.1", read_only=True),
     FieldSpec("port", "", "WebSocket port; 0: any free one (the log names it)", kind=int, low=0, high=65535,
@@ -72,6 +74,7 @@ class LiveViewNode(CvtNode):
         self.refuse_unknown_overrides()
         self.fox = _foxglove()
         self.patterns = [str(p) for p in s["topics"]]
+        self.exclude = [str(p) for p in s["exclude_topics"]]
         self.schemas: dict[str, Any] = {}
         self.channels: dict[str, tuple[Any, Any]] = {}  # topic: (subscription, channel)
         self.lock = threading.Lock()
@@ -81,7 +84,7 @@ class LiveViewNode(CvtNode):
         self.takers = Node(f"{self.get_name()}_takers", namespace=self.get_namespace(), context=self.context,
                            use_global_arguments=False)
         for topic, (type_name, latched) in {**KNOWN_TOPICS, **DIAGNOSTICS}.items():
-            if wanted(topic, self.patterns):
+            if wanted(topic, self.patterns, self.exclude):
                 self._offer(topic, type_name, latched)
         self.discover()
         # The server last: a client then finds every channel so far in its first advertisement.
@@ -102,7 +105,7 @@ class LiveViewNode(CvtNode):
         self.taker.start()
 
     def discover(self) -> None:
-        for topic, type_name, reliable, latched in new_offered(self, self.channels, self.patterns):
+        for topic, type_name, reliable, latched in new_offered(self, self.channels, self.patterns, self.exclude):
             # A reliable reader would not match a best-effort writer: such a topic is read best effort.
             self._offer(topic, type_name, latched and reliable)
 

@@ -88,7 +88,7 @@ class LockstepClock:
         t0 = time.monotonic()
         next_log = 5.0  # [s] of wall time waited: then every 30 s
         while node.running and not (node.command_publishers() > 0
-                                    and node.streams.state.get_subscription_count() >= need
+                                    and node.streams.state_readers() >= need
                                     and clock.get_subscription_count() >= need_clock
                                     and node.streams.all_ready(node)):
             time.sleep(0.05)
@@ -96,13 +96,13 @@ class LockstepClock:
                 next_log += 30.0
                 s = node.streams
                 node.get_logger().info(
-                    f"lockstep: waiting for a controller on /cvt/state and /cvt/pwm_cmd: "
+                    f"lockstep: waiting for a controller on the state and /cvt/pwm_cmd: "
                     f"{node.command_publishers()} command publishers, "
-                    f"{s.state.get_subscription_count()} of {need} readers of /cvt/state, "
+                    f"{s.state_readers()} of {need} readers of the state (/cvt/state, /cvt/period_state), "
                     f"{clock.get_subscription_count()} of {need_clock} of /clock; announced readers not ready: "
                     f"{', '.join(sorted(waiting_for(node))) or 'none'}; every reader in the graph matched: "
                     f"{s.readers_matched(node)}")
-        node.get_logger().info(f"lockstep: starting; /cvt/state read by {node.streams.readers(node)}")
+        node.get_logger().info(f"lockstep: starting; the state read by {node.streams.readers(node)}")
 
     def _loop(self) -> None:
         node = self.node
@@ -143,7 +143,7 @@ class LockstepClock:
             f"lockstep: no command for period {period} in {waited:.0f} s of wall time (simulated time stands "
             f"still); {sub.get_publisher_count() + self.node.joint_commands.get_publisher_count()} command publishers "
             "matched to this node's readers. A controller that "
-            "is stopped, or that receives no /cvt/state (see 'A reader that receives nothing' in "
+            "is stopped, or that receives no state (see 'A reader that receives nothing' in "
             "docs/reliability.md), looks like this")
 
     def _take_commands(self) -> None:
@@ -166,16 +166,20 @@ class LockstepClock:
             live = node.live()
         finish = node.wire.finish_state
         send = self._send
-        joint, torque, state = s.read()  # streams nobody reads are not published (Streams.read)
+        joint, torque, state, period_state = s.read()  # streams nobody reads are not published (Streams.read)
         for i in range(len(m.times_ns)):
             if gen != self.gen or not node.running:
                 return  # reset while it went out (gen is bumped under the lock): the rest is of the run before
+            answered = i == 0 and period_state
+            data = finish(m.state[i], *live) if state or answered else b""
+            if answered:
+                send(s.period_state, data)  # first: the controller answers it
             if joint:
                 send(s.joint, m.joint_states[i])
             if torque:
                 send(s.torque, m.spring_torque[i])
             if state:
-                send(s.state, finish(m.state[i], *live))
+                send(s.state, data)
             send(s.clock, m.clock[i])
             self.published_samples += 1
             if rtf > 0:

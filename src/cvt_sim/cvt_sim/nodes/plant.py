@@ -2,7 +2,9 @@
 
 Publishes ``/cvt/joint_states`` (sensor_msgs/JointState), ``/cvt/spring_torque``
 (std_msgs/Float64) and ``/cvt/state`` (cvt_sim_interfaces/PlantState) at
-``publish_rate_hz``, and ``/cvt/cycle`` (CycleReport) at each period's end;
+``publish_rate_hz``, each period's first state sample again on
+``/cvt/period_state`` (what the controller answers), and ``/cvt/cycle``
+(CycleReport) at each period's end;
 takes ``/cvt/pwm_cmd`` (PwmCommand), or the same as switch duties in
 ``/cvt/joint_commands`` (sensor_msgs/JointState, joints ``clutch``, ``brake``
 and optionally ``pwm_period``), from the next period boundary on; serves
@@ -67,6 +69,7 @@ from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, r
 from .diagnostics import DiagnosticsPublisher
 from .qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_STREAM_QOS, QUIET_PUB, REALTIME_CONTROL_QOS, STREAM_QOS
 from .ready import waiting_for
+from .topics import PERIOD_STATE
 
 if TYPE_CHECKING:
     from rclpy.subscription import MessageInfo
@@ -81,13 +84,15 @@ SETTINGS: tuple[FieldSpec, ...] = (
               "command)", kind=str, choices=("realtime", "lockstep"), default="realtime", read_only=True),
     FieldSpec("real_time_factor", "-", "lockstep pacing: simulated/wall seconds; 0 = as fast as possible",
               low=0.0, default=0.0, read_only=True),
-    FieldSpec("lockstep_min_subscribers", "", "lockstep: start once /cvt/state has this many subscribers "
-              "(controller, recorder...)", low=1, high=1000, kind=int, default=1, read_only=True),
+    FieldSpec("lockstep_min_subscribers", "", "lockstep: start once the state (/cvt/state and "
+              "/cvt/period_state together) has this many subscribers (controller, recorder...)", low=1, high=1000,
+              kind=int, default=1, read_only=True),
     FieldSpec("lockstep_min_clock_subscribers", "", "lockstep: and once /clock has this many (nodes on "
               "simulated time that read no state, such as a setpoint node timed from simulated time 0)",
               low=0, high=1000, kind=int, default=0, read_only=True),
-    FieldSpec("realtime_min_subscribers", "", "realtime: start once /cvt/state has this many subscribers (a "
-              "recorder that must see the first sample); 0 = at once", low=0, high=1000, kind=int, default=0,
+    FieldSpec("realtime_min_subscribers", "", "realtime: start once the state (/cvt/state and "
+              "/cvt/period_state together) has this many subscribers (a recorder that must see the first sample); "
+              "0 = at once", low=0, high=1000, kind=int, default=0,
               read_only=True),
     FieldSpec("thread_priority", "", "realtime: SCHED_FIFO priority of the publishing thread; 0 = ordinary "
               "scheduling", low=0, high=99, kind=int, default=50, read_only=True),
@@ -137,27 +142,36 @@ class Streams:
         self.joint = node.create_publisher(JointState, "/cvt/joint_states", qos, event_callbacks=quiet)
         self.torque = node.create_publisher(Float64, "/cvt/spring_torque", qos, event_callbacks=quiet)
         self.state = node.create_publisher(PlantState, "/cvt/state", qos, event_callbacks=quiet)
+        # A period's first sample again, alone: a controller answers one state a period
+        # and need not take the twenty to fifty others (1 kHz cost it half a core).
+        self.period_state = node.create_publisher(PlantState, PERIOD_STATE, qos, event_callbacks=quiet)
         self.cycle = node.create_publisher(CycleReport, "/cvt/cycle", qos, event_callbacks=quiet)
         self.clock = node.create_publisher(Clock, "/clock", qos, event_callbacks=quiet) if lockstep else None
         # The run's parameters, latched: recorders keep them, replay --resimulate uses them.
         self.params = node.create_publisher(String, "/cvt/parameters", LATCHED_QOS, event_callbacks=quiet)
 
     def all(self) -> list[Any]:
-        return [p for p in (self.params, self.joint, self.torque, self.state, self.cycle, self.clock)
-                if p is not None]
+        return [p for p in (self.params, self.joint, self.torque, self.state, self.period_state, self.cycle,
+                            self.clock) if p is not None]
 
     def samples(self) -> list[Any]:
-        return [p for p in (self.joint, self.torque, self.state, self.cycle, self.clock) if p is not None]
+        return [p for p in (self.joint, self.torque, self.state, self.period_state, self.cycle, self.clock)
+                if p is not None]
 
-    def read(self) -> tuple[bool, bool, bool]:
-        """Which per-sample streams (joint states, spring torque, state) have a reader now.
+    def read(self) -> tuple[bool, bool, bool, bool]:
+        """Which sample streams (joint states, spring torque, state, period state) have a reader now.
 
         A stream nobody reads is not published (each publish costs ~10-20 us of the
         publishing thread); the clocks look once a period, so a reader that joins gets
         the samples from the next period on.
         """
         return (self.joint.get_subscription_count() > 0, self.torque.get_subscription_count() > 0,
-                self.state.get_subscription_count() > 0)
+                self.state.get_subscription_count() > 0, self.period_state.get_subscription_count() > 0)
+
+    def state_readers(self) -> int:
+        """Readers matched to the state, on /cvt/state and /cvt/period_state together (the
+        ``*_min_subscribers`` settings count these)."""
+        return self.state.get_subscription_count() + self.period_state.get_subscription_count()
 
     def readers_matched(self, node: CvtNode) -> bool:
         """Every reader the graph shows on each sample stream is matched to its writer.
@@ -177,9 +191,11 @@ class Streams:
         return not waiting_for(node) and self.readers_matched(node)
 
     def readers(self, node: CvtNode) -> str:
-        """Who reads the state, by node name (for the start-up log)."""
-        subs = node.get_subscriptions_info_by_topic(self.state.topic_name)
-        return ", ".join(sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in subs)) or "nobody"
+        """Who reads the state, by node name and topic (for the start-up log)."""
+        subs = [(i, p.topic_name) for p in (self.state, self.period_state)
+                for i in node.get_subscriptions_info_by_topic(p.topic_name)]
+        return ", ".join(sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name} ({topic})"
+                                for i, topic in subs)) or "nobody"
 
 
 class PlantNode(CvtNode, LifecycleNode):

@@ -57,6 +57,7 @@ class Plan:
     watchdog_trip: bool      # this period runs released by the watchdog
     times: list[int]         # msgs.times_ns as Python ints (bisect)
     begun: bool = False      # its first message has gone out
+    state_out: bool = False  # its first sample has: the next goes to /cvt/state alone
 
 
 class RealtimeClock:
@@ -85,7 +86,7 @@ class RealtimeClock:
         self.just_published = threading.Event()  # set by each sample published: the planner's cue
         self.publish_failures = 0        # messages a writer refused (a reader too far behind)
         self.busy = (0.0, 0.0)           # the publishing thread's (CPU, wall) time while it ran [s]
-        self.reading = (True, True, True)  # which sample streams have readers (Streams.read), once a period
+        self.reading = (True, True, True, True)  # which sample streams have readers (Streams.read), once a period
         self.publisher = threading.Thread(target=self._guarded, args=(self._publish_loop,), name="cvt-publish",
                                           daemon=True)
         self.planner = threading.Thread(target=self._guarded, args=(self._plan_loop,), name="cvt-plan",
@@ -223,10 +224,9 @@ class RealtimeClock:
         node = self.node
         need = int(node.settings["realtime_min_subscribers"])
         if need > 0:
-            while node.running and not (node.streams.state.get_subscription_count() >= need
-                                        and node.streams.all_ready(node)):
+            while node.running and not (node.streams.state_readers() >= need and node.streams.all_ready(node)):
                 time.sleep(0.02)
-            node.get_logger().info(f"starting; /cvt/state read by {node.streams.readers(node)}")
+            node.get_logger().info(f"starting; the state read by {node.streams.readers(node)}")
         with self.cond:
             self._start_wall()
         self._raise_priority()
@@ -327,13 +327,18 @@ class RealtimeClock:
         deadline = self.wall0 + p.times[i] / 1e9
         woke = time.monotonic() - deadline
         m = p.msgs
-        joint, torque, state = self.reading
+        joint, torque, state, period_state = self.reading
+        first, p.state_out = not p.state_out, True
+        answered = first and period_state
+        data = self.node.wire.finish_state(m.state[i], *live) if state or answered else b""
+        if answered:
+            self._send(s.period_state, data)  # first: the controller answers it
         if joint:
             self._send(s.joint, m.joint_states[i])
         if torque:
             self._send(s.torque, m.spring_torque[i])
         if state:
-            self._send(s.state, self.node.wire.finish_state(m.state[i], *live))
+            self._send(s.state, data)
         self.published_samples += 1
         self.just_published.set()
         now = time.monotonic()

@@ -2,7 +2,9 @@
 
 Subscribes, as serialized messages (the CDR bytes, as ``ros2 bag record``
 does), to every topic matching ``topics`` (shell patterns; default every
-``/cvt/*`` topic and ``/clock``), including topics that appear later
+``/cvt/*`` topic, ``/clock`` and ``/diagnostics``; none matching
+``exclude_topics``, by default ``/cvt/period_state``, a repeat of
+``/cvt/state``), including topics that appear later
 (discovery is polled every ``discovery_interval_s``). Each subscription is
 keep-all and offers what the topic's publishers offer (reliable only if all
 are, transient-local only if all are). Each wake-up takes everything queued
@@ -39,7 +41,7 @@ from ..model.params import FieldSpec
 from .base import CvtNode, RateLimitedLog, run_node, take_queued
 from .diagnostics import DiagnosticsPublisher
 from .ready import ReadyMarker
-from .topics import KNOWN_TOPICS, get_message, new_offered, wanted
+from .topics import EXCLUDE_TOPICS, KNOWN_TOPICS, get_message, new_offered, wanted
 
 _NS_MAX = {"sec": 2147483647, "nsec": 4294967295}
 
@@ -74,6 +76,7 @@ LATCHED_WAIT = 5.0
 SETTINGS: tuple[FieldSpec, ...] = (
     FieldSpec("topics", "", "topic patterns to record (fnmatch); every matching topic, also later ones",
               kind=list, default=["/cvt/*", "/clock", "/diagnostics"], read_only=True),
+    EXCLUDE_TOPICS,
     FieldSpec("bag_directory", "", "where bags go", kind=str, default="bags", read_only=True),
     FieldSpec("name", "", "bag name; empty: cvt_<date>_<time>", kind=str, default="", read_only=True),
     FieldSpec("discovery_interval_s", "s", "how often new topics are looked for", low=0.0, high=10.0,
@@ -95,6 +98,7 @@ class RecorderNode(CvtNode):
         s = self.declare_settings(SETTINGS)
         self.refuse_unknown_overrides()
         self.patterns = [str(p) for p in s["topics"]]
+        self.exclude = [str(p) for p in s["exclude_topics"]]
         name = s["name"] or datetime.now().strftime("cvt_%Y%m%d_%H%M%S")
         self.bag = BagWriter(Path(s["bag_directory"]) / name, flush_interval=s["flush_interval_s"],
                              compression=s["compression"])
@@ -113,7 +117,7 @@ class RecorderNode(CvtNode):
         self.log = RateLimitedLog(self)
         self.get_logger().info(f"recording {', '.join(self.patterns)} to {self.bag.directory}")
         for topic, (type_name, latched) in KNOWN_TOPICS.items():
-            if wanted(topic, self.patterns):
+            if wanted(topic, self.patterns, self.exclude):
                 self._subscribe(topic, type_name, reliable=True, latched=latched)
         # The plant waits until these have matched its writers (on this side): none of its first samples is lost.
         self.ready = ReadyMarker(self, self._plant_streams)
@@ -153,7 +157,7 @@ class RecorderNode(CvtNode):
                 self.offered.add(topic)
                 self.offered_at.setdefault(topic, time.monotonic())
         self._check_blackout()
-        for topic, type_name, reliable, latched in new_offered(self, self.subs, self.patterns):
+        for topic, type_name, reliable, latched in new_offered(self, self.subs, self.patterns, self.exclude):
             self._subscribe(topic, type_name, reliable=reliable, latched=latched)
 
     def _subscribe(self, topic: str, type_name: str, *, reliable: bool, latched: bool) -> None:

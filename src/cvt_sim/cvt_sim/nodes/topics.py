@@ -14,6 +14,16 @@ from typing import Any
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
+from ..model.params import FieldSpec
+
+# The state of each period's first sample, alone (PlantState, as on /cvt/state): what the
+# controller answers. It repeats /cvt/state, so it is not recorded or viewed unless asked for.
+PERIOD_STATE = "/cvt/period_state"
+REPEATS = [PERIOD_STATE]
+EXCLUDE_TOPICS = FieldSpec("exclude_topics", "", "topic patterns (fnmatch) left out where `topics` matches them; "
+                           "by default /cvt/period_state, which repeats /cvt/state's first sample of each period",
+                           kind=list, default=REPEATS, read_only=True)
+
 # cvt_sim's own topics: type, and whether the topic is latched (transient local).
 # The parameters first: a plant matches a recorder's readers in the order they
 # were announced, and starts a lockstep run once its /cvt/state reader is matched.
@@ -41,17 +51,19 @@ def get_message(type_name: str) -> Any:
         raise ValueError(f"message type {type_name} is not installed here") from None
 
 
-def wanted(topic: str, patterns: Sequence[str]) -> bool:
-    """Whether ``topic`` matches one of the shell patterns."""
-    return any(fnmatch.fnmatchcase(topic, p) for p in patterns)
+def wanted(topic: str, patterns: Sequence[str], exclude: Sequence[str] = ()) -> bool:
+    """Whether ``topic`` matches one of the shell patterns and none of ``exclude``."""
+    return (any(fnmatch.fnmatchcase(topic, p) for p in patterns)
+            and not any(fnmatch.fnmatchcase(topic, p) for p in exclude))
 
 
-def new_offered(node: Node, have: Container[str], patterns: Sequence[str]) -> Iterator[tuple[str, str, bool, bool]]:
-    """(topic, type, reliable, latched) of every topic in the graph that matches ``patterns``, is
-    not in ``have`` and has a publisher: reliable only if all its publishers are, latched only if
-    all are transient local (what a reader must ask for to match them all)."""
+def new_offered(node: Node, have: Container[str], patterns: Sequence[str],
+                exclude: Sequence[str] = ()) -> Iterator[tuple[str, str, bool, bool]]:
+    """(topic, type, reliable, latched) of every topic in the graph that matches ``patterns`` and
+    not ``exclude``, is not in ``have`` and has a publisher: reliable only if all its publishers
+    are, latched only if all are transient local (what a reader must ask for to match them all)."""
     for topic, types in node.get_topic_names_and_types():
-        if topic in have or not wanted(topic, patterns):
+        if topic in have or not wanted(topic, patterns, exclude):
             continue
         pubs = node.get_publishers_info_by_topic(topic)
         if not pubs:
