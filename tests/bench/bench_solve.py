@@ -3,7 +3,8 @@
 For each strategy the demo (cvt_sim.demo: plant at 1 kHz, controller,
 setpoint node, this process's monitor; not recorded) runs in real time and
 then in lockstep. The controller logs, at exit, each solve's wall time as a
-share of the period it decided (p50, p99, max); the demo's summary gives
+share of the period it decided (p50, p99, max), and the solve's CPU time
+alone (the wall time less what it waited for a CPU); the demo's summary gives
 each phase's RMS tracking error. Targets (issue 12, on the machine of
 docs/benchmarks.md): in real time, predictive's p99 at most 25 % of its
 period at the 10 ms minimum, threshold's and optimal's at most 5 %; the
@@ -53,6 +54,7 @@ def run_demo(strategy: str, clock: str, duration: float | None, tmp: Path, scena
     summary = dict(json.loads(r.stdout.strip().splitlines()[-1]))
     log = (logs / "controller.log").read_text(errors="replace")
     m = re.search(r"solve time per period: p50 ([\d.]+), p99 ([\d.]+), max ([\d.]+)", log)
+    cpu = re.search(r"solve CPU time per period: p50 ([\d.]+), p99 ([\d.]+)", log)
     periods = re.search(r"adaptive period \[([\d.e-]+), ([\d.e-]+)\]|period ([\d.e-]+) s", log)
     # Real time: the answers from the sample's instant, and how often the guard lengthened a period.
     ans = re.search(r"answers from the sample's instant: p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms; "
@@ -63,6 +65,9 @@ def run_demo(strategy: str, clock: str, duration: float | None, tmp: Path, scena
     return {"strategy": strategy, "clock": clock, "exit_codes": summary["exit_codes"],
             "share_p50": float(m.group(1)) if m else None, "share_p99": float(m.group(2)) if m else None,
             "share_max": float(m.group(3)) if m else None,
+            # The solve's CPU time alone: the wall time less what the controller waited for a CPU.
+            "cpu_share_p50": float(cpu.group(1)) if cpu else None,
+            "cpu_share_p99": float(cpu.group(2)) if cpu else None,
             # The run's own periods (the phases'): the monitor also receives some past its end.
             "periods": periods_run,
             "period_setting": periods.group(0) if periods else None,
@@ -93,12 +98,15 @@ def main() -> int:
         for clock in ("realtime", "lockstep"):
             print(f"{strategy}, {clock}: {args.scenario}, {length} ...", flush=True)
             rows.append(run_demo(strategy, clock, args.duration, tmp, args.scenario))
-    print(f"{'strategy':>11} {'clock':>9} {'solve/period p50':>17} {'p99':>7} {'max':>7} {'periods':>8} "
+    print(f"{'strategy':>11} {'clock':>9} {'solve/period p50':>17} {'p99':>7} {'max':>7} {'CPU p50':>8} "
+          f"{'CPU p99':>8} {'periods':>8} "
           f"{'mean period':>12} {JUDGED[args.scenario] + ' RMS':>16} {'late cmds':>10} {'answer p99':>11} "
           f"{'guard held':>11}")
     for r in rows:
         share = ("{:17.3f} {:7.3f} {:7.3f}".format(r["share_p50"], r["share_p99"], r["share_max"])
                  if r["share_p50"] is not None else f"{'n/a':>17} {'':>7} {'':>7}")
+        share += (" {:8.3f} {:8.3f}".format(r["cpu_share_p50"], r["cpu_share_p99"])
+                  if r["cpu_share_p50"] is not None else f" {'n/a':>8} {'':>8}")
         guard = (f"{r['answer_ms']['p99']:8.2f} ms {r['guard_lengthened']:11d}" if r["answer_ms"]
                  else f"{'-':>11} {'-':>11}")  # lockstep has no guard
         print(f"{r['strategy']:>11} {r['clock']:>9} {share} {r['periods']:8d} {r['mean_period_s'] * 1e3:10.1f} ms "
@@ -113,7 +121,8 @@ def main() -> int:
             and rt["judged_rms"] <= (1.0 + RMS_TOLERANCE) * ls["judged_rms"])
         ratio = (rt["judged_rms"] / ls["judged_rms"]) if rt["judged_rms"] and ls["judged_rms"] else float("nan")
         print(f"{strategy}: real-time solve p99 {rt['share_p99']} of the period (target <= "
-              f"{SHARE_TARGET[strategy]:g}); {JUDGED[args.scenario]} RMS real time / lockstep {ratio:.2f} "
+              f"{SHARE_TARGET[strategy]:g}; its CPU time alone {rt['cpu_share_p99']}); "
+              f"{JUDGED[args.scenario]} RMS real time / lockstep {ratio:.2f} "
               f"(target <= {1 + RMS_TOLERANCE:g})")
     ok = all(all(c == 0 for c in r["exit_codes"].values()) for r in rows)
     print(json.dumps({"calibration": cal, "scenario": args.scenario, "rows": rows, "targets": targets,

@@ -128,7 +128,8 @@ class PwmController:
         # optimal: the last answers [s], newest first, and their actuator
         self.recent_on: tuple[Actuator, list[float]] = (Actuator.NONE, [])
         self.worst_solve_time = 0.0
-        self.last_solve_time = 0.0
+        self.last_solve_time = 0.0  # the last decision's wall time [s]
+        self.last_solve_cpu = 0.0   # and its thread's CPU time [s]: the rest waited for a CPU
         # The shortest adaptive period allowed [s], on top of min_pwm_period. A real-time
         # caller raises it to what its solves take; simulated time needs none.
         self.period_floor = 0.0
@@ -180,10 +181,11 @@ class PwmController:
 
     def decide(self, model: Plant, reference: Reference, fixed_period: float) -> PwmCommand:
         """The command for the period starting where ``model`` stands."""
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.thread_time()
         period = self.choose_period(model, reference(0.0), fixed_period)
         cmd = self.settings.capabilities.decide(self, model, reference, period)
         self.last_solve_time = time.perf_counter() - t0
+        self.last_solve_cpu = time.thread_time() - cpu0
         self.worst_solve_time = max(self.worst_solve_time, self.last_solve_time)
         return cmd
 

@@ -155,6 +155,7 @@ class ControllerNode(CvtNode):
         self.recent_answers: deque[float] = deque(maxlen=GUARD_WINDOW)
         self.recent_lags: deque[int] = deque(maxlen=GUARD_WINDOW)
         self.solve_shares: list[float] = []  # each solve's time per period it decided [-], the last SHARES_KEPT
+        self.cpu_shares: list[float] = []  # and its CPU time's (the rest of the wall time waited for a CPU)
         self.answer_times: list[float] = []  # real time: each answer's time from its sample's instant [s], as many
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.previewed = 0  # solves that had a preview covering their horizon
@@ -417,6 +418,7 @@ class ControllerNode(CvtNode):
         cmd = self.ctrl.decide(model, reference, self.params.pwm_period)
         self.solves += 1
         keep_recent(self.solve_shares, self.ctrl.last_solve_time / cmd.period)
+        keep_recent(self.cpu_shares, self.ctrl.last_solve_cpu / cmd.period)
         # Real time: a command must be ready before its boundary (lockstep waits for
         # it), so the adaptive period stays above the guard (solve_guard), and a solve
         # that took most of what was left is reported.
@@ -508,6 +510,9 @@ class ControllerNode(CvtNode):
             q = np.percentile(self.solve_shares[-SHARES_KEPT:], [50, 99, 100])
             self.get_logger().info(f"solve time per period: p50 {q[0]:.4f}, p99 {q[1]:.4f}, max {q[2]:.4f} "
                                    f"(last {min(len(self.solve_shares), SHARES_KEPT)} solves)")
+            c = np.percentile(self.cpu_shares[-SHARES_KEPT:], [50, 99, 100])
+            self.get_logger().info(f"solve CPU time per period: p50 {c[0]:.4f}, p99 {c[1]:.4f}, max {c[2]:.4f} "
+                                   "(the rest of the solve time waited for a CPU)")
         if self.answer_times:
             a = np.percentile(self.answer_times[-SHARES_KEPT:], [50, 99, 100]) * 1e3
             self.get_logger().info(f"answers from the sample's instant: p50 {a[0]:.2f} ms, p99 {a[1]:.2f} ms, max "
