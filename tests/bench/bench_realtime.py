@@ -9,7 +9,9 @@ Real time: the plant at 1 kHz (realtime clock) with the controller and a
   publisher, sleeping to absolute 1 ms deadlines) publishing the plant's
   three sample messages, pre-built, on topics of their own. It is what
   publishing costs at all; the plant's CPU per sample is judged against it
-  (target: at most 2x).
+  (target: at most 2x). The monitor reads all three streams of each, so the
+  plant, which skips a stream nobody reads, publishes all three too (and the
+  period's first state again on /cvt/period_state, for the controller).
 
 A monitor here reads the streams with their DDS source timestamps (the
 publisher's wall clock at publish, so subscriber latency is left out) and
@@ -237,8 +239,12 @@ def realtime_run(duration: float, env: dict[str, str], logs: Path) -> dict[str, 
     drained("/cvt/joint_states", JointState, on_plant)
     drained("/bench/timer", JointState, keep("baseline"))
     drained("/bench/floor/joint_states", JointState, keep("floor"))
-    # The floor's state has a reader, as the plant's has the controller.
-    drained("/bench/floor/state", PlantState, lambda data, info: None)
+    # Each of the three streams has a reader on both sides, so that the plant publishes all
+    # three (it skips a stream nobody reads, and its controller reads /cvt/period_state), as
+    # the floor does.
+    for prefix in ("/cvt", "/bench/floor"):
+        drained(f"{prefix}/spring_torque", Float64, lambda data, info: None)
+        drained(f"{prefix}/state", PlantState, lambda data, info: None)
     setpoint = node.create_publisher(Float64, "/cvt/torque_setpoint", COMMAND_QOS)
     node.create_timer(0.1, lambda: setpoint.publish(Float64(data=600.0)))
 
