@@ -79,3 +79,17 @@ def test_parameter_files_take_exponent_numerals(tmp_path: Path) -> None:
     p.write_text("/**:\n  ros__parameters:\n    flywheel_inertia: heavy\n")
     with pytest.raises(ValueError, match="flywheel_inertia"):
         load_config(p)
+
+
+def test_a_list_setting_takes_an_empty_list_given_unset() -> None:
+    """`-p name:=[]` reaches a node unset (an empty ROS array has no type): it is the empty list;
+    anything else that is not a list is still refused, naming the field."""
+    from cvt_sim.model.params import FieldSpec
+
+    spec = FieldSpec("exclude_topics", "", "patterns", kind=list, default=["/cvt/period_state"])
+    assert spec.check(None) == []
+    assert spec.check(["/a", "/b/*"]) == ["/a", "/b/*"]
+    with pytest.raises(ValueError, match=r"exclude_topics: expected a list, got str"):
+        spec.check("/a")
+    with pytest.raises(ValueError, match=r"exclude_topics\[1\]: expected text"):
+        spec.check(["/a", 3])

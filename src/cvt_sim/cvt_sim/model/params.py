@@ -101,6 +101,8 @@ class FieldSpec:
         return Refusal(RefusalKind.VALUE, self.name, value, f"{self.range_text()} [{self.unit}]", message)
 
     def _check_list(self, value: Any) -> list[Any]:
+        if value is None:
+            return []  # ROS gives an empty list (`-p name:=[]`) no type: it arrives unset
         if not isinstance(value, (list, tuple)):
             raise self._refuse(value, f"{self.name}: expected a list, got {type(value).__name__} {value!r}")
         texts = bool(self.default) and all(isinstance(d, str) for d in self.default)
