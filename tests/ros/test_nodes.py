@@ -379,7 +379,8 @@ def test_a_reader_that_joins_mid_run_gets_the_streams_nobody_read_before(nodes: 
 @pytest.mark.parametrize("clock", ["realtime", "lockstep"])
 def test_the_period_state_is_each_periods_first_state_sample(nodes: Nodes, probe: Probe, clock: str) -> None:
     """/cvt/period_state carries, once a period, the same message as the period's first sample
-    on /cvt/state (the controller answers it); a recorder leaves it out by default."""
+    on /cvt/state (the controller answers it), also where a parameter change replans the rest
+    of a period (real time); a recorder leaves it out by default."""
     from cvt_sim.nodes.qos import STREAM_QOS
     from cvt_sim.nodes.recorder import SETTINGS
     from cvt_sim.nodes.topics import PERIOD_STATE, wanted
@@ -388,9 +389,19 @@ def test_the_period_state_is_each_periods_first_state_sample(nodes: Nodes, probe
     firsts: list[Any] = []
     probe.node.create_subscription(PlantState, PERIOD_STATE, firsts.append, STREAM_QOS)
     if clock == "lockstep":
-        start_lockstep_loop(nodes, probe)  # 200 Hz samples: ten a period at the controller's 50 ms
+        # 200 Hz samples: ten a period at the controller's 50 ms. Three readers of the state: the
+        # controller's and both of this probe's (they are counted together).
+        start_lockstep_loop(nodes, probe, readers=3)
     else:
         nodes.start("plant", "-p", "publish_rate_hz:=100.0")  # five a period
+        client = probe.node.create_client(SetParameters, "/plant/set_parameters")
+        assert client.wait_for_service(timeout_sec=10.0)
+        assert probe.spin_until(lambda: len(firsts) >= 2, 30.0), nodes.log("plant")[-2000:]
+        for j in range(8):  # each replans the period from its last sample (most fall inside a period)
+            value = 400.0 + 10.0 * (j % 2)
+            req = SetParameters.Request(parameters=[Parameter("load_torque", value=value).to_parameter_msg()])
+            assert probe.call(client, req).results[0].successful
+            probe.spin_until(lambda: False, 0.013 * (j + 1))
     assert probe.spin_until(lambda: len(firsts) >= 12 and len(probe.states) > 60, 30.0), \
         (len(firsts), len(probe.states), nodes.log("plant")[-2000:])
     done = {s.period_index for s in probe.states if s.period_index < probe.states[-1].period_index}

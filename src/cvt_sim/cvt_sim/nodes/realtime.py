@@ -57,7 +57,6 @@ class Plan:
     watchdog_trip: bool      # this period runs released by the watchdog
     times: list[int]         # msgs.times_ns as Python ints (bisect)
     begun: bool = False      # its first message has gone out
-    state_out: bool = False  # its first sample has: the next goes to /cvt/state alone
 
 
 class RealtimeClock:
@@ -87,6 +86,9 @@ class RealtimeClock:
         self.publish_failures = 0        # messages a writer refused (a reader too far behind)
         self.busy = (0.0, 0.0)           # the publishing thread's (CPU, wall) time while it ran [s]
         self.reading = (True, True, True, True)  # which sample streams have readers (Streams.read), once a period
+        # The period whose first sample went out on /cvt/period_state: by index, since a change in
+        # mid-period replans the rest of it, and that plan's first sample is not the period's.
+        self.stated_period = -1
         self.publisher = threading.Thread(target=self._guarded, args=(self._publish_loop,), name="cvt-publish",
                                           daemon=True)
         self.planner = threading.Thread(target=self._guarded, args=(self._plan_loop,), name="cvt-plan",
@@ -143,6 +145,7 @@ class RealtimeClock:
         self.last_command_period = 0
         self.delayed.clear()
         self.last_ns = -1
+        self.stated_period = -1
         self.reset_wall = True
         self._drop_plans(0)
 
@@ -328,7 +331,7 @@ class RealtimeClock:
         woke = time.monotonic() - deadline
         m = p.msgs
         joint, torque, state, period_state = self.reading
-        first, p.state_out = not p.state_out, True
+        first, self.stated_period = p.index != self.stated_period, p.index
         answered = first and period_state
         data = self.node.wire.finish_state(m.state[i], *live) if state or answered else b""
         if answered:
