@@ -325,7 +325,7 @@ def main() -> int:
     args = ap.parse_args()
     import rclpy
     from ament_index_python.packages import get_package_share_directory
-    from calibrate import calibration, describe
+    from calibrate import calibration, describe, run_steal
     from scratch import scratch_dir
 
     cal = calibration()
@@ -359,6 +359,7 @@ def main() -> int:
         if all(s in pred for s in MOVING) and "threshold" in strategies else None
     # Strict JSON: figures that do not apply (n/a) are null, not NaN.
     clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
+    print(run_steal(cal))
     print(json.dumps({"calibration": cal, "rows": clean, "moving": list(MOVING), "target_met": met},
                      allow_nan=False))
     return 0

@@ -32,7 +32,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from calibrate import calibration, describe
+from calibrate import calibration, describe, run_steal
 from scratch import finish, scratch_dir
 
 
@@ -89,6 +89,7 @@ def main() -> int:
     print("RMS error, confined against unconfined: " + ", ".join(f"{k} {v:+.2%}" for k, v in rel.items())
           + " (target within 2 %)")
     print(f"targets met: {all(checks.values())} {checks}")
+    print(run_steal(cal))
     print(json.dumps({"calibration": cal, "unconfined": free, "confined": starved, "rms_rel_diff": rel,
                       "checks": checks, "targets_met": all(checks.values())}))
     return 0

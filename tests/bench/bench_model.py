@@ -65,7 +65,7 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5, help="runs of the exact model (best is kept)")
     ap.add_argument("--ivp-repeat", type=int, default=2, help="runs of solve_ivp (best is kept)")
     args = ap.parse_args()
-    from calibrate import calibration, describe
+    from calibrate import calibration, describe, run_steal
 
     cal = calibration()
     print(describe(cal), flush=True)
@@ -131,6 +131,7 @@ def main() -> int:
     print(f"relative error vs piecewise expm (first 2 s): exact {err_exact:.2e}, "
           f"solve_ivp at rtol 1e-10 {err_ivp:.2e} (exact must be within rtol 1e-10)")
     print(f"Optimization II grid (6 zeta x 17 on-times): {t_grid * 1e3:.1f} ms (target < 200 ms)")
+    print(run_steal(cal))
     print(json.dumps(figures))
     return 0
 

@@ -347,7 +347,7 @@ def main() -> int:
         return 0
 
     import rclpy
-    from calibrate import calibration, describe
+    from calibrate import calibration, describe, run_steal
     from scratch import scratch_dir
 
     cal = calibration()
@@ -398,6 +398,7 @@ def main() -> int:
     for x in lock:
         print(f"lockstep at {x['rate_hz']:g} Hz samples: {x['sim_s_per_wall_s']:.1f} simulated s per wall s")
     print(f"targets met: {all(checks.values())} {checks}")
+    print(run_steal(cal))
     print(json.dumps({"calibration": cal, "realtime": rt, "lockstep": lock, "p99_ratio_to_baseline": ratio,
                       "cpu_per_sample_ratio_to_floor": cpu_ratio, "targets": targets, "checks": checks,
                       "targets_met": all(checks.values())}))

@@ -36,7 +36,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_realtime import cpu_seconds, holding_monitor, private_ros_env
-from calibrate import calibration, describe
+from calibrate import calibration, describe, run_steal
 from scratch import finish, scratch_dir
 
 STREAMS = ("/cvt/state", "/cvt/joint_states", "/cvt/spring_torque", "/cvt/cycle")
@@ -169,6 +169,7 @@ def main() -> int:
     print(f"  MB per simulated hour    {mb:10.1f}   {mb_floor:10.1f}")
     print(f"  lost per topic: {r['lost']}; exit codes {r['exit_codes']}")
     met = r["lost_total"] == 0 and ratio <= 3.0
+    print(run_steal(cal))
     print(json.dumps({"calibration": cal, **r, "cpu_per_message_ratio": ratio,
                       "targets": {"lost_total": 0, "cpu_per_message_ratio": 3.0}, "targets_met": met}))
     return 0

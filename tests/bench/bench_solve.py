@@ -30,7 +30,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from calibrate import calibration, describe
+from calibrate import calibration, describe, run_steal
 from scratch import finish, scratch_dir
 
 from cvt_sim.demo import DRIVE_PHASE, PHASES
@@ -125,6 +125,7 @@ def main() -> int:
               f"{JUDGED[args.scenario]} RMS real time / lockstep {ratio:.2f} "
               f"(target <= {1 + RMS_TOLERANCE:g})")
     ok = all(all(c == 0 for c in r["exit_codes"].values()) for r in rows)
+    print(run_steal(cal))
     print(json.dumps({"calibration": cal, "scenario": args.scenario, "rows": rows, "targets": targets,
                       "exit_codes_ok": ok}))
     return 0 if ok else 1

@@ -34,7 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_realtime import holding_monitor, latest_state, private_ros_env
-from calibrate import calibration, describe
+from calibrate import calibration, describe, run_steal
 from scratch import finish, scratch_dir
 
 RSS_TARGET_MB = 20.0
@@ -215,6 +215,7 @@ def main() -> int:
           + ", ".join(f"{k} {v:+.1f} MB" for k, v in rt["rss_growth_mb"].items())
           + f"; energy residual {rt['energy_residual_J']:.3e} J")
     print(f"targets (RSS growth < {RSS_TARGET_MB:g} MB, nothing lost, drift < 2 ms, every exit code 0) met: {met}")
+    print(run_steal(cal))
     print(json.dumps({"calibration": cal, "lockstep": lock, "realtime": rt, "worst_rss_growth_mb": worst,
                       "targets": {"rss_growth_mb": RSS_TARGET_MB, "lost_total": 0, "drift_s": 2e-3},
                       "targets_met": bool(met)}))
