@@ -4,8 +4,8 @@ Subscribes ``/cvt/torque_setpoint`` (std_msgs/Float64, N*m: positive drives
 through the clutch, negative brakes regeneratively through the brake, zero
 releases both), ``/cvt/torque_preview`` (TorquePreview: the reference
 ahead, for ``predictive``) and ``/cvt/period_state`` (``state_topic``: the
-plant's first state sample of each period, as on ``/cvt/state``). On the
-first sample of each period it predicts, with the exact model and the measured state, the state
+plant's first state sample of each period, as on ``/cvt/state``). On that
+sample it predicts, with the exact model and the measured state, the state
 at the next period boundary and sends the command for that period, chosen
 by ``strategy`` (cvt_sim.model.strategy):
 

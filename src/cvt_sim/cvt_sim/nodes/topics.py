@@ -19,10 +19,10 @@ from ..model.params import FieldSpec
 # The state of each period's first sample, alone (PlantState, as on /cvt/state): what the
 # controller answers. It repeats /cvt/state, so it is not recorded or viewed unless asked for.
 PERIOD_STATE = "/cvt/period_state"
-REPEATS = [PERIOD_STATE]
+REPEATS = (PERIOD_STATE,)
 EXCLUDE_TOPICS = FieldSpec("exclude_topics", "", "topic patterns (fnmatch) left out where `topics` matches them; "
                            "by default /cvt/period_state, which repeats /cvt/state's first sample of each period",
-                           kind=list, default=REPEATS, read_only=True)
+                           kind=list, default=list(REPEATS), read_only=True)
 
 # cvt_sim's own topics: type, and whether the topic is latched (transient local).
 # The parameters first: a plant matches a recorder's readers in the order they
