@@ -38,6 +38,9 @@ def test_every_node_reports_its_health_and_the_plant_warns_when_the_watchdog_fir
     assert int(values["cvt_sim: plant"]["samples_last_second"]) > 50
     assert values["cvt_sim: controller"]["strategy"] == "threshold"
     assert 0.0 < float(values["cvt_sim: controller"]["solve_share_max"]) < 0.5
+    # The same solves' CPU time alone: no more than their wall time (to the clocks' resolution).
+    cpu = float(values["cvt_sim: controller"]["solve_cpu_share_max"])
+    assert 0.0 < cpu <= float(values["cvt_sim: controller"]["solve_share_max"]) * 1.05 + 1e-3
     assert int(values["cvt_sim: recorder"]["messages_written"]) > 0
     assert float(values["cvt_sim: recorder"]["disk_free_mb"]) > 0.0
     assert all(latest(n).hardware_id == "cvt_sim" for n in NAMES)

@@ -208,9 +208,12 @@ class ControllerNode(CvtNode):
         new = self.solves - self.reported_solves
         self.reported_solves = self.solves
         shares = self.solve_shares[-new:] if new else []
+        cpu = self.cpu_shares[-new:] if new else []
         figures = {"solve_share_max": max(shares) if shares else 0.0}
+        # Beside the wall-time shares, the CPU time's: how much of a slow solve waited for a CPU.
         shown = {"strategy": self.ctrl.settings.strategy.value, "horizon": self.ctrl.horizon, "solves_last_second": new,
-                 "solve_share_p50": float(np.median(shares)) if shares else 0.0, "period_s": self.current.period,
+                 "solve_share_p50": float(np.median(shares)) if shares else 0.0,
+                 "solve_cpu_share_max": max(cpu) if cpu else 0.0, "period_s": self.current.period,
                  "worst_solve_ms": self.ctrl.worst_solve_time * 1e3, "solves": self.solves}
         return judge("controller", figures, shown)
 
