@@ -383,7 +383,7 @@ def test_the_period_state_is_each_periods_first_state_sample(nodes: Nodes, probe
     of a period (real time); a recorder leaves it out by default."""
     from cvt_sim.nodes.qos import STREAM_QOS
     from cvt_sim.nodes.recorder import SETTINGS
-    from cvt_sim.nodes.topics import PERIOD_STATE, wanted
+    from cvt_sim.nodes.topics import PERIOD_STATE, TopicFilter
     from cvt_sim_interfaces.msg import PlantState
 
     firsts: list[Any] = []
@@ -415,9 +415,9 @@ def test_the_period_state_is_each_periods_first_state_sample(nodes: Nodes, probe
         first = min(by_period[f.period_index], key=stamp_ns)
         assert len(by_period[f.period_index]) > 1
         assert f == first, (f, first)  # the same message, field for field
-    defaults = {f.name: f.default for f in SETTINGS}
-    assert not wanted(PERIOD_STATE, defaults["topics"], defaults["exclude_topics"])
-    assert wanted("/cvt/state", defaults["topics"], defaults["exclude_topics"])
+    defaults = TopicFilter.from_settings({f.name: f.default for f in SETTINGS})
+    assert not defaults.wants(PERIOD_STATE)
+    assert defaults.wants("/cvt/state")
 
 
 def test_a_node_that_exits_leaves_no_shared_memory_behind(nodes: Nodes, probe: Probe) -> None:

@@ -34,7 +34,7 @@ from ..model.params import FieldSpec
 from ..wire.msgdefs import full_definition, normalize
 from .base import CvtNode, run_node, take_queued
 from .qos import LATCHED_QOS, VIEWER_QOS
-from .topics import EXCLUDE_TOPICS, KNOWN_TOPICS, get_message, new_offered, wanted
+from .topics import EXCLUDE_TOPICS, KNOWN_TOPICS, TopicFilter, get_message, new_offered
 
 SETTINGS: tuple[FieldSpec, ...] = (
     FieldSpec("topics", "", "topic patterns to offer (fnmatch); every matching topic, also later ones",
@@ -73,8 +73,7 @@ class LiveViewNode(CvtNode):
         s = self.declare_settings(SETTINGS)
         self.refuse_unknown_overrides()
         self.fox = _foxglove()
-        self.patterns = [str(p) for p in s["topics"]]
-        self.exclude = [str(p) for p in s["exclude_topics"]]
+        self.topics = TopicFilter.from_settings(s)
         self.schemas: dict[str, Any] = {}
         self.channels: dict[str, tuple[Any, Any]] = {}  # topic: (subscription, channel)
         self.lock = threading.Lock()
@@ -84,7 +83,7 @@ class LiveViewNode(CvtNode):
         self.takers = Node(f"{self.get_name()}_takers", namespace=self.get_namespace(), context=self.context,
                            use_global_arguments=False)
         for topic, (type_name, latched) in {**KNOWN_TOPICS, **DIAGNOSTICS}.items():
-            if wanted(topic, self.patterns, self.exclude):
+            if self.topics.wants(topic):
                 self._offer(topic, type_name, latched)
         self.discover()
         # The server last: a client then finds every channel so far in its first advertisement.
@@ -97,7 +96,7 @@ class LiveViewNode(CvtNode):
         self.port = int(self.server.port)
         self.get_logger().info(f"Foxglove live view on ws://{s['host']}:{self.port} "
                                f"(Foxglove: Open connection, Foxglove WebSocket), offering "
-                               f"{', '.join(self.patterns)}")
+                               f"{', '.join(self.topics.patterns)}")
         self.create_timer(s["discovery_interval_s"], self.discover)
         self.running = True
         self.listened = False  # a client listens to some channel
@@ -105,7 +104,7 @@ class LiveViewNode(CvtNode):
         self.taker.start()
 
     def discover(self) -> None:
-        for topic, type_name, reliable, latched in new_offered(self, self.channels, self.patterns, self.exclude):
+        for topic, type_name, reliable, latched in new_offered(self, self.channels, self.topics):
             # A reliable reader would not match a best-effort writer: such a topic is read best effort.
             self._offer(topic, type_name, latched and reliable)
 

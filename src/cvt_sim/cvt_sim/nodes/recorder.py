@@ -41,7 +41,7 @@ from ..model.params import FieldSpec
 from .base import CvtNode, RateLimitedLog, run_node, take_queued
 from .diagnostics import DiagnosticsPublisher
 from .ready import ReadyMarker
-from .topics import EXCLUDE_TOPICS, KNOWN_TOPICS, get_message, new_offered, wanted
+from .topics import EXCLUDE_TOPICS, KNOWN_TOPICS, TopicFilter, get_message, new_offered
 
 _NS_MAX = {"sec": 2147483647, "nsec": 4294967295}
 
@@ -97,8 +97,7 @@ class RecorderNode(CvtNode):
         super().__init__("recorder")
         s = self.declare_settings(SETTINGS)
         self.refuse_unknown_overrides()
-        self.patterns = [str(p) for p in s["topics"]]
-        self.exclude = [str(p) for p in s["exclude_topics"]]
+        self.topics = TopicFilter.from_settings(s)
         name = s["name"] or datetime.now().strftime("cvt_%Y%m%d_%H%M%S")
         self.bag = BagWriter(Path(s["bag_directory"]) / name, flush_interval=s["flush_interval_s"],
                              compression=s["compression"])
@@ -115,9 +114,9 @@ class RecorderNode(CvtNode):
         self.closed = False
         self.running = True
         self.log = RateLimitedLog(self)
-        self.get_logger().info(f"recording {', '.join(self.patterns)} to {self.bag.directory}")
+        self.get_logger().info(f"recording {', '.join(self.topics.patterns)} to {self.bag.directory}")
         for topic, (type_name, latched) in KNOWN_TOPICS.items():
-            if wanted(topic, self.patterns, self.exclude):
+            if self.topics.wants(topic):
                 self._subscribe(topic, type_name, reliable=True, latched=latched)
         # The plant waits until these have matched its writers (on this side): none of its first samples is lost.
         self.ready = ReadyMarker(self, self._plant_streams)
@@ -157,7 +156,7 @@ class RecorderNode(CvtNode):
                 self.offered.add(topic)
                 self.offered_at.setdefault(topic, time.monotonic())
         self._check_blackout()
-        for topic, type_name, reliable, latched in new_offered(self, self.subs, self.patterns, self.exclude):
+        for topic, type_name, reliable, latched in new_offered(self, self.subs, self.topics):
             self._subscribe(topic, type_name, reliable=reliable, latched=latched)
 
     def _subscribe(self, topic: str, type_name: str, *, reliable: bool, latched: bool) -> None:

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import fnmatch
 import importlib
-from collections.abc import Container, Iterator, Sequence
+from collections.abc import Container, Iterator, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from rclpy.node import Node
@@ -51,19 +52,29 @@ def get_message(type_name: str) -> Any:
         raise ValueError(f"message type {type_name} is not installed here") from None
 
 
-def wanted(topic: str, patterns: Sequence[str], exclude: Sequence[str] = ()) -> bool:
-    """Whether ``topic`` matches one of the shell patterns and none of ``exclude``."""
-    return (any(fnmatch.fnmatchcase(topic, p) for p in patterns)
-            and not any(fnmatch.fnmatchcase(topic, p) for p in exclude))
+@dataclass(frozen=True)
+class TopicFilter:
+    """Which topics a node takes: those matching a shell pattern of ``patterns`` and none of ``exclude``."""
+
+    patterns: tuple[str, ...]
+    exclude: tuple[str, ...] = ()
+
+    @classmethod
+    def from_settings(cls, s: Mapping[str, Any]) -> TopicFilter:
+        """From a node's ``topics`` and ``exclude_topics`` settings."""
+        return cls(tuple(str(p) for p in s["topics"]), tuple(str(p) for p in s["exclude_topics"]))
+
+    def wants(self, topic: str) -> bool:
+        return (any(fnmatch.fnmatchcase(topic, p) for p in self.patterns)
+                and not any(fnmatch.fnmatchcase(topic, p) for p in self.exclude))
 
 
-def new_offered(node: Node, have: Container[str], patterns: Sequence[str],
-                exclude: Sequence[str] = ()) -> Iterator[tuple[str, str, bool, bool]]:
-    """(topic, type, reliable, latched) of every topic in the graph that matches ``patterns`` and
-    not ``exclude``, is not in ``have`` and has a publisher: reliable only if all its publishers
-    are, latched only if all are transient local (what a reader must ask for to match them all)."""
+def new_offered(node: Node, have: Container[str], topics: TopicFilter) -> Iterator[tuple[str, str, bool, bool]]:
+    """(topic, type, reliable, latched) of every topic in the graph that ``topics`` wants, is not in
+    ``have`` and has a publisher: reliable only if all its publishers are, latched only if all are
+    transient local (what a reader must ask for to match them all)."""
     for topic, types in node.get_topic_names_and_types():
-        if topic in have or not wanted(topic, patterns, exclude):
+        if topic in have or not topics.wants(topic):
             continue
         pubs = node.get_publishers_info_by_topic(topic)
         if not pubs:
