@@ -164,22 +164,12 @@ class LockstepClock:
         # thread between periods, so nothing they count changes while a period goes out.
         with self.cond:
             live = node.live()
-        finish = node.wire.finish_state
         send = self._send
-        joint, torque, state, period_state = s.read()  # streams nobody reads are not published (Streams.read)
+        reading = s.read()  # streams nobody reads are not published (Streams.read)
         for i in range(len(m.times_ns)):
             if gen != self.gen or not node.running:
                 return  # reset while it went out (gen is bumped under the lock): the rest is of the run before
-            answered = i == 0 and period_state
-            data = finish(m.state[i], *live) if state or answered else b""
-            if answered:
-                send(s.period_state, data)  # first: the controller answers it
-            if joint:
-                send(s.joint, m.joint_states[i])
-            if torque:
-                send(s.torque, m.spring_torque[i])
-            if state:
-                send(s.state, data)
+            s.send_sample(send, m, i, live, reading, first=i == 0)
             send(s.clock, m.clock[i])
             self.published_samples += 1
             if rtf > 0:

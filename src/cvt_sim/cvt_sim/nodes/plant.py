@@ -64,7 +64,7 @@ from ..model.params import FIELDS, FieldSpec, Parameters
 from ..model.refusal import Refusal, RefusalKind
 from ..simtime import SIM_STATE_CODES, SimControl
 from ..timing import OverloadPolicy
-from ..wire.convert import Wire, command_from_msg, stamp_ns
+from ..wire.convert import EncodedPeriod, Wire, command_from_msg, stamp_ns
 from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, run_node
 from .diagnostics import DiagnosticsPublisher
 from .qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_STREAM_QOS, QUIET_PUB, REALTIME_CONTROL_QOS, STREAM_QOS
@@ -136,7 +136,8 @@ class Counters:
 class Streams:
     """The plant's publishers, and what goes out on them."""
 
-    def __init__(self, node: CvtNode, lockstep: bool) -> None:
+    def __init__(self, node: CvtNode, lockstep: bool, wire: Wire) -> None:
+        self.wire = wire
         qos = LOCKSTEP_STREAM_QOS if lockstep else STREAM_QOS
         quiet = QUIET_PUB
         self.joint = node.create_publisher(JointState, "/cvt/joint_states", qos, event_callbacks=quiet)
@@ -167,6 +168,23 @@ class Streams:
         """
         return (self.joint.get_subscription_count() > 0, self.torque.get_subscription_count() > 0,
                 self.state.get_subscription_count() > 0, self.period_state.get_subscription_count() > 0)
+
+    def send_sample(self, send: Callable[[Any, bytes], None], m: EncodedPeriod, i: int, live: tuple[Any, ...],
+                    reading: tuple[bool, bool, bool, bool], *, first: bool) -> None:
+        """Sample i of ``m`` through ``send`` on each stream ``reading`` (:meth:`read`) says has a reader,
+        the state with the ``live`` fields; a period's ``first`` sample also on /cvt/period_state, before
+        the rest, since the controller answers it. /clock and the report are the clocks' own."""
+        joint, torque, state, period_state = reading
+        answered = first and period_state
+        data = self.wire.finish_state(m.state[i], *live) if state or answered else b""
+        if answered:
+            send(self.period_state, data)
+        if joint:
+            send(self.joint, m.joint_states[i])
+        if torque:
+            send(self.torque, m.spring_torque[i])
+        if state:
+            send(self.state, data)
 
     def state_readers(self) -> int:
         """Readers matched to the state, on /cvt/state and /cvt/period_state together (the
@@ -311,7 +329,7 @@ class PlantNode(CvtNode, LifecycleNode):
         self.gate = CommandGate(stale_periods=math.inf) if self.lockstep else CommandGate()
         self.plant = Plant(self.params, PwmCommand(period=self.params.pwm_period))
         self.running = True
-        self.streams = Streams(self, self.lockstep)
+        self.streams = Streams(self, self.lockstep, self.wire)
         # Lockstep: the simulation thread takes its commands itself, from a node of their own
         # that it spins (the main executor's hand-over cost a tenth of lockstep's throughput).
         self.command_node: Node = Node(f"{self.get_name()}_commands", namespace=self.get_namespace(),

@@ -329,19 +329,8 @@ class RealtimeClock:
             return
         deadline = self.wall0 + p.times[i] / 1e9
         woke = time.monotonic() - deadline
-        m = p.msgs
-        joint, torque, state, period_state = self.reading
         first, self.stated_period = p.index != self.stated_period, p.index
-        answered = first and period_state
-        data = self.node.wire.finish_state(m.state[i], *live) if state or answered else b""
-        if answered:
-            self._send(s.period_state, data)  # first: the controller answers it
-        if joint:
-            self._send(s.joint, m.joint_states[i])
-        if torque:
-            self._send(s.torque, m.spring_torque[i])
-        if state:
-            self._send(s.state, data)
+        s.send_sample(self._send, p.msgs, i, live, self.reading, first=first)
         self.published_samples += 1
         self.just_published.set()
         now = time.monotonic()
