@@ -91,14 +91,13 @@ def predict_periods(tables: Mapping[Mode, ModeTables], start: FloatArray, actuat
     t_off = length - t_on
     delta = z_sw[:, TH2] - z_sw[:, TH3]
     tol = 1e-12 + 8 * _EPS * np.abs(z_sw[:, TH3])  # the plant's own settle tolerance
+    idx = np.flatnonzero(t_off > 0.0)
+    if idx.size == m:  # the common case: every candidate has a rest (z_sw is the chain's to change)
+        e, end, ok = _chain(tables, _off_modes(tables, z_sw, delta, tol), z_sw, t_off, reference)
+        return BatchPrediction(err_on + e, end, exact & ok)
     error_sq = err_on.copy()
     end = z_sw.copy()
-    idx = np.flatnonzero(t_off > 0.0)
-    if idx.size == m:  # the common case: every candidate has a rest
-        e, end, ok = _chain(tables, _off_modes(tables, end, delta, tol), end, t_off, reference)
-        error_sq += e
-        exact &= ok
-    elif idx.size:
+    if idx.size:
         z_off = z_sw[idx]
         e, z1, ok = _chain(tables, _off_modes(tables, z_off, delta[idx], tol[idx]), z_off, t_off[idx], reference)
         error_sq[idx] += e
@@ -180,7 +179,7 @@ def _step(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     error_sq, z1, status, piece = _piece(t, z0, tau, reference, entry=entry)
     m = z0.shape[0]
     te = np.full(m, np.inf)
-    if not status.any():  # the common case: no event
+    if piece is None or not status.any():  # the common case: no event
         return error_sq, z1, status, te, np.full(m, int(t.events[0].target) if t.events else _FREE, dtype=np.intp)
     target = np.array([int(ev.target) for ev in t.events], dtype=np.intp)[piece.event]
     now = np.flatnonzero(status == _AT_ONCE)
@@ -359,21 +358,20 @@ def _newton(prop: ModePropagator, v0: FloatArray, hv: FloatArray, d0: FloatArray
                          for i in range(v0.shape[0])])
     neg_a = va < 0.0  # the sign on the bracket's left
     x = a + (b - a) * (va / (va - vb))
-    for _ in range(60):
-        f = prop.basis_rows(x)
-        v = v0 + np.einsum("mb,bm->m", hv, f)
-        vd = d0 + np.einsum("mb,bm->m", hd, f)
-        left = (v < 0.0) == neg_a
-        a = np.where(left, x, a)
-        b = np.where(left, b, x)
-        with np.errstate(divide="ignore", invalid="ignore"):
+    coef, start = np.stack((hv, hd), axis=1), np.stack((v0, d0), axis=1)  # v and its rate at once
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for _ in range(60):
+            v, vd = (start + np.einsum("mkb,bm->mk", coef, prop.basis_rows(x))).T
+            left = (v < 0.0) == neg_a
+            a = np.where(left, x, a)
+            b = np.where(left, b, x)
             newton = x - v / vd
-        inside = (newton >= a) & (newton <= b) & np.isfinite(newton)
-        x_new = np.where(inside, newton, 0.5 * (a + b))
-        done = bool(np.all((b - a <= 1e-13) | (np.abs(x_new - x) <= 1e-14)))
-        x = x_new
-        if done:
-            break
+            inside = (newton >= a) & (newton <= b)  # (false for an infinite or NaN step)
+            x_new = np.where(inside, newton, 0.5 * (a + b))
+            done = bool(np.all((b - a <= 1e-13) | (np.abs(x_new - x) <= 1e-14)))
+            x = x_new
+            if done:
+                break
     return x
 
 
@@ -453,7 +451,6 @@ _CLEAN, _CROSSED, _UNSURE, _AT_ONCE = 0, 1, 2, 3
 _INSTANT = AT_ONE_INSTANT
 # Pieces of a period's switches-off part followed event to event (a car braked to rest needs three).
 MAX_PIECES = 4
-_NO_EVENT = np.zeros(0, dtype=np.intp)
 
 
 @dataclass(frozen=True)
@@ -470,7 +467,7 @@ class _Piece:
 
 
 def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
-           check_end: bool = True, entry: bool = False) -> tuple[FloatArray, FloatArray, IntArray, _Piece]:
+           check_end: bool = True, entry: bool = False) -> tuple[FloatArray, FloatArray, IntArray, _Piece | None]:
     """m pieces of one mode from states z0 (m, N_AUG) for tau (m,) [s].
 
     Returns ∫(y - r)², the end states, each piece's status (_CLEAN: its event function
@@ -483,37 +480,32 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
     and not heading out does not count there (a ratchet that has just caught), and one
     below that, or at zero heading out, is due at once (_AT_ONCE). Else a start at zero
     is _UNSURE. Where the start counts so, a function at or below zero at the next point
-    (the plant looks closer there) is _UNSURE.
+    (the plant looks closer there) is _UNSURE. The event data is None where no piece has an
+    event to locate (every status _CLEAN).
     """
     m = z0.shape[0]
     prop = t.prop
     nb = prop.n_basis
-    empty = np.zeros(m)
     if m == 0:
-        return empty, z0.copy(), np.zeros(0, dtype=np.intp), _Piece(np.zeros((0, 0, nb)), np.zeros((0, 0)),
-                                                                     empty, empty, empty, empty, _NO_EVENT)
-    unit, wunit = prop.unit_rule(float(tau.max()))
-    q = unit.size
-    # Every node of the rule, then the piece's end, as times from its start.
-    times = np.empty((m, q + 2))
-    times[:, 0] = 0.0
-    np.multiply(tau[:, None], unit[None, :], out=times[:, 1:-1])
-    times[:, -1] = tau
+        return np.zeros(0), z0.copy(), np.zeros(0, dtype=np.intp), None
+    longest = float(tau.max())
+    unit, wunit = prop.unit_rule(longest)
+    # The piece's start, every node of the rule, then its end, as times from its start (0 and tau exactly).
+    times = tau[:, None] * unit[None, :]
     # One length for all (a period after the searched one): one row of basis values serves all.
-    fn = (prop.basis_rows(times[0, 1:]) if m > 1 and tau[0] == tau.min() == tau.max()  # (nb, q + 1)
-          else prop.basis_rows(times[:, 1:].ravel()).reshape(nb, m, q + 1).transpose(1, 0, 2))  # (m, nb, q + 1)
+    fn = (prop.basis_rows(times[0]) if m > 1 and tau[0] == longest == tau.min()  # (nb, q + 2)
+          else prop.basis_rows(times.ravel()).reshape(nb, m, unit.size).transpose(1, 0, 2))  # (m, nb, q + 2)
     hz = (z0 @ t.watch_op.T).reshape(m, -1, nb)
     base = z0 @ t.watch_full
-    watch = np.empty((m, base.shape[1], q + 2))
-    watch[:, :, 0] = base
-    np.matmul(hz, fn, out=watch[:, :, 1:])
-    watch[:, :, 1:] += base[:, :, None]
+    # The increments vanish at the start (every basis function is 0 at t = 0): there, base exactly.
+    watch = np.matmul(hz, fn)
+    watch += base[:, :, None]
     dev = watch[:, 0, 1:-1] - reference
     error_sq = (dev * dev) @ wunit * tau
     z1 = z0 + np.matmul((z0 @ t.state_op.T).reshape(m, N_AUG, nb), fn[..., -1:])[:, :, 0]
     status = np.zeros(m, dtype=np.intp)
     if not t.events:
-        return error_sq, z1, status, _Piece(hz, base, empty, empty, empty, empty, _NO_EVENT)
+        return error_sq, z1, status, None
     g, gd = watch[:, 1::2, :], watch[:, 2::2, :]  # (m, events, points)
     if not check_end:
         g, gd, times = g[:, :, :-1], gd[:, :, :-1], times[:, :-1]
@@ -524,7 +516,7 @@ def _piece(t: ModeTables, z0: FloatArray, tau: FloatArray, reference: float, *,
         nonpositive[:, :, 0][boundary] = False
     dip = (gd[:, :, :-1] < 0.0) & (gd[:, :, 1:] > 0.0)  # the rate turning from falling to rising
     if not (nonpositive.any() or dip.any() or (at_once is not None and at_once.any())):
-        return error_sq, z1, status, _Piece(hz, base, empty, empty, empty, empty, _NO_EVENT)  # the common case
+        return error_sq, z1, status, None  # the common case
     live = tau > 0.0
     rows = np.arange(m)
     n_ev, n_pts = g.shape[1], g.shape[2]

@@ -187,19 +187,22 @@ class ModePropagator:
         k = self.n_poly
         if osc.n == 2:
             st = t * osc.s
-            wt = t * self._w
             if osc.d < 0.0:  # as in basis(): from the half angle
-                wt *= 0.5
-                hs, hc = np.sin(wt), np.cos(wt)
+                # Scaling by a power of two is exact, so the factors 1/2, -2 and 2 ride on
+                # others (w/2, -2 sin, -1/w): the same roundings, fewer passes over the times.
+                half = t * (0.5 * self._w)
+                hs, hc = np.sin(half), np.cos(half)
                 em = np.expm1(st)
                 e = em + 1.0
-                np.multiply(hs, e, out=f[k + 1])  # e^{st} sin(wt/2)
+                np.multiply(hs, -2.0, out=half)
+                np.multiply(half, e, out=f[k + 1])  # -2 e^{st} sin(wt/2)
                 np.multiply(f[k + 1], hs, out=f[k])
-                f[k] *= -2.0
                 f[k] += em
                 f[k + 1] *= hc
-                f[k + 1] *= 2.0
-            elif osc.d > 0.0:
+                f[k + 1] *= -1.0 / self._w
+                return f
+            wt = t * self._w
+            if osc.d > 0.0:
                 np.add(np.expm1(st + wt), np.expm1(st - wt), out=f[k])
                 f[k] *= 0.5
                 np.multiply(np.exp(st), np.sinh(wt), out=f[k + 1])
@@ -240,16 +243,19 @@ class ModePropagator:
         return nodes, np.tile(h * GL_UNIT_W, panels)
 
     def unit_rule(self, longest: float) -> tuple[FloatArray, FloatArray]:
-        """Nodes and weights on [0, 1] of the composite rule an interval of ``longest`` [s] needs.
+        """Points on [0, 1] of the composite rule an interval of ``longest`` [s] needs, and its weights.
 
-        Scaled by an interval's length they integrate over it, as :meth:`gauss_nodes`
-        does; one rule serves many intervals of one piece (cached by panel count).
+        The points are 0, the rule's nodes, then 1; the weights are the nodes'. Scaled
+        by an interval's length they integrate over it, as :meth:`gauss_nodes` does,
+        and the ends give the interval's start and end; one rule serves many intervals
+        of one piece (cached by panel count).
         """
         panels = max(1, math.ceil(longest * self.rate / _PANEL))
         rule = self._unit_rules.get(panels)
         if rule is None:
-            unit = ((np.arange(panels)[:, None] + GL_UNIT_X[None, :]) / panels).ravel()
-            rule = self._unit_rules[panels] = (unit, np.tile(GL_UNIT_W / panels, panels))
+            nodes = ((np.arange(panels)[:, None] + GL_UNIT_X[None, :]) / panels).ravel()
+            rule = self._unit_rules[panels] = (np.concatenate(([0.0], nodes, [1.0])),
+                                               np.tile(GL_UNIT_W / panels, panels))
         return rule
 
     def interval_nodes(self, starts: FloatArray, lengths: FloatArray) -> tuple[FloatArray, FloatArray]:
