@@ -178,6 +178,34 @@ def test_a_guess_near_the_minimum_saves_batches_and_a_wrong_one_costs_none() -> 
     assert x == 1.0 and len(calls) == 1  # the end cell is the guess's grid: a corner checked at once
 
 
+def test_a_last_grid_on_a_foretold_minimum_ends_the_search_with_its_first_batch() -> None:
+    def f(x: np.ndarray) -> np.ndarray:
+        return np.asarray((x - 0.3141) ** 2 * (1.0 + 2.0 * x) + 1e-3 * x)
+
+    def search(guesses: list[tuple[float, float]]) -> tuple[float, list[int]]:
+        calls: list[int] = []
+
+        def cost(xs: np.ndarray) -> np.ndarray:
+            calls.append(xs.size)
+            return f(xs)
+
+        x, v = minimize_on_grids(cost, 0.0, 1.0, 24, xatol=1e-9, refine=16, guesses=guesses)
+        assert v == float(f(np.array([x]))[0])
+        return x, calls
+
+    true_min = 0.3141 - 1e-3 / (2.0 * (1.0 + 2.0 * 0.3141))  # to first order: good to ~1e-7
+    plain, plain_calls = search([])
+    assert abs(plain - true_min) < 1e-6
+    foretold, calls = search([(plain + 3e-9, 0.0)])  # (half-width 0: a last grid)
+    assert abs(foretold - plain) <= 1e-9
+    assert calls == [2 * 25 + 17], calls  # the first grid with its slopes' partners, the last grid without
+    missed, missed_calls = search([(0.5, 0.0)])  # foretold wrong: the search goes on as without it
+    assert missed == plain and len(missed_calls) == len(plain_calls)
+    # Reaching an end of [lo, hi] it is no last grid (a dip beside the end must be looked for).
+    _, end_calls = search([(2e-9, 0.0)])
+    assert end_calls[0] == 2 * 25, end_calls
+
+
 @pytest.mark.parametrize("reference", [100.0, 300.0])
 def test_optimal_on_time_from_an_unwound_spring_finds_the_pulse_that_winds_it(reference: float) -> None:
     # The demo's hold: the car rolls on an unwound spring. Pulses too short to hold the spring

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -166,6 +167,43 @@ def test_predictive_plan_is_no_worse_than_the_threshold_start() -> None:
     got = sum(rep.tracking_error ** 2 for rep in q2.run_periods([plan.command(j) for j in range(2)]).periods)
     assert got <= cost * 1.0001
     assert plan.solve_time > 0.0 and plan.evaluations > 0
+
+
+def test_the_trend_guess_follows_a_line_or_an_alternation() -> None:
+    from cvt_sim.model.strategy import trend_guess
+
+    assert trend_guess([1.0]) is None
+    assert trend_guess([3.0, 2.0]) == 4.0
+    assert trend_guess([5.0, 4.0, 3.0, 2.0, 1.0]) == 6.0
+    # Braking: the answers alternate between two lengths (the latest first), each on its own line.
+    assert trend_guess([10.3, 20.0, 10.2, 20.1, 10.1]) == pytest.approx(19.9, abs=1e-12)
+
+
+def test_a_foretold_plan_is_the_same_plan_to_the_searchs_tolerance_in_fewer_batches(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import cvt_sim.model.predictive as predictive
+
+    calls: list[int] = []
+    real = predictive.predict_periods
+
+    def counted(*args: Any, **kwargs: Any) -> Any:
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(predictive, "predict_periods", counted)
+    plant, refs, settings = _moving_plant(), [1500.0, 1500.0], PredictiveSettings()  # (it pulses in both)
+    first = solve_horizon(plant, refs, 0.01)
+    calls.clear()
+    warm = solve_horizon(plant, refs, 0.01, warm=first.on_times)
+    warm_calls = len(calls)
+    calls.clear()
+    foretold = solve_horizon(plant, refs, 0.01, warm=first.on_times, trend=[u + 3e-8 for u in warm.on_times])
+    for a, b in zip(foretold.on_times, warm.on_times, strict=True):
+        assert abs(a - b) <= 2.0 * settings.xatol
+    assert foretold.cost == pytest.approx(warm.cost, rel=1e-4)  # (1e-7 s of on-time moves it ~1e-5)
+    # One batch per period's search (two predictions for the first: its period and the next), the
+    # prefix of the warm plan's first on-time, and one for the branches' first periods.
+    assert len(calls) == 5 < warm_calls, (len(calls), warm_calls)
 
 
 @pytest.mark.parametrize("terminal", [0, 1, 2])

@@ -122,15 +122,19 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
     points on that span to the first batch, or on the end cell of [lo, hi] where
     the centre is an end. Where one holds the lowest point, inside it or at an
     end of [lo, hi], the search goes on from there: a minimum that moved little
-    since a recent search costs two batches (one at an end). The first grid is
-    searched all the same.
+    since a recent search costs two batches (one at an end). A half-width of 0 with
+    the centre inside asks for a last grid there: spaced xatol, no slopes; where it
+    holds the lowest point inside it, the search ends with the first batch. The first
+    grid is searched all the same.
     """
     xs = np.linspace(lo, hi, n + 1)
     cell = coarse = (hi - lo) / n if n else 0.0
-    nears = [g for g in (_near_grid(c, h, lo, hi, cell, refine) for c, h in guesses) if g is not None] if n else []
+    nears = [g for g in (_near_grid(c, h, lo, hi, cell, refine, xatol) for c, h in guesses) if g is not None] \
+        if n else []
     grids = [xs, *nears]
     slopes: FloatArray | None
-    vals, slopes = _sloped(cost, grids, lo, hi)
+    last = xatol * (1.0 + 1e-9)  # a grid this fine is a last one (its spacing rounds either way)
+    vals, slopes = _sloped(cost, grids, lo, hi, final=last)
     j, at = _chosen_grid(grids, vals, lo, hi)
     xs, vals, slopes = grids[j], vals[at:at + grids[j].size], slopes[at:at + grids[j].size]
     # Going on from a guess's grid that spans an end's whole cell, a corner there is checked.
@@ -146,7 +150,7 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
             # The cubic's estimate was off: the minimum lies between this edge and the cell's end.
             a, b = (bracket[0], best_x) if i == 0 else (best_x, bracket[1])
             bracket = None
-        elif slopes is None or cell <= xatol:
+        elif slopes is None or cell <= last:
             if not on_edge:
                 break
             # A grid at the tolerance with its best point on an edge: the minimum may lie beyond.
@@ -166,7 +170,7 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
             break
         cell = (b - a) / refine
         xs = np.linspace(a, b, refine + 1)
-        if cell <= xatol * (1.0 + 1e-9):  # the last grid needs no slopes
+        if cell <= last:  # the last grid needs no slopes
             vals, slopes = cost(xs), None
         else:
             vals, slopes = _sloped(cost, [xs], lo, hi)
@@ -176,9 +180,11 @@ def minimize_on_grids(cost: BatchCost, lo: float, hi: float, n: int, *, xatol: f
     return best_x, best_v
 
 
-def _sloped(cost: BatchCost, grids: Sequence[FloatArray], lo: float, hi: float) -> tuple[FloatArray, FloatArray]:
+def _sloped(cost: BatchCost, grids: Sequence[FloatArray], lo: float, hi: float,
+            final: float = 0.0) -> tuple[FloatArray, FloatArray]:
     """The cost at the points of ``grids`` (one after the other) and its slope there, from one
-    batch with a partner point per point.
+    batch with a partner point per point; a grid whose spacing is at most ``final`` (a last
+    grid, whose slopes no search step uses) has no partners, and NaN slopes.
 
     The partner lies 1e-3 of its grid's spacing away (inward at hi): far enough
     that the cost's rounding (an event located to 1e-13 s) stays small in the
@@ -186,14 +192,30 @@ def _sloped(cost: BatchCost, grids: Sequence[FloatArray], lo: float, hi: float) 
     5e-4 of the spacing.
     """
     floor = 1e-12 * max(abs(lo), abs(hi), hi - lo)
-    steps = [np.full(g.size, max(1e-3 * float(g[1] - g[0]) if g.size > 1 else hi - lo, floor)) for g in grids]
-    pts = np.concatenate(grids)
+    spacing = [float(g[1] - g[0]) if g.size > 1 else hi - lo for g in grids]
+    sloped = [g for g, h in zip(grids, spacing, strict=True) if h > final]
+    steps = [np.full(g.size, max(1e-3 * h, floor)) for g, h in zip(grids, spacing, strict=True) if h > final]
+    pts = np.concatenate(sloped)
     step = np.concatenate(steps)
     partner = np.where(pts + step <= hi, pts + step, pts - step)
     m = pts.size
-    both = cost(np.concatenate([pts, partner]))
-    vals = both[:m]
-    return vals, (both[m:] - vals) / (partner - pts)
+    last = [g for g, h in zip(grids, spacing, strict=True) if h <= final]
+    both = cost(np.concatenate([pts, partner, *last]))
+    slopes = (both[m:2 * m] - both[:m]) / (partner - pts)
+    if not last:
+        return both[:m], slopes
+    # Back in the grids' order, the last grids' slopes NaN.
+    vals, out = np.empty(both.size - m), np.full(both.size - m, np.nan)
+    at = done = tail = 0
+    for g, h in zip(grids, spacing, strict=True):
+        if h > final:
+            vals[at:at + g.size], out[at:at + g.size] = both[done:done + g.size], slopes[done:done + g.size]
+            done += g.size
+        else:
+            vals[at:at + g.size] = both[2 * m + tail:2 * m + tail + g.size]
+            tail += g.size
+        at += g.size
+    return vals, out
 
 
 def _chosen_grid(grids: list[FloatArray], vals: FloatArray, lo: float, hi: float) -> tuple[int, int]:
@@ -211,15 +233,21 @@ def _chosen_grid(grids: list[FloatArray], vals: FloatArray, lo: float, hi: float
     return chosen
 
 
-def _near_grid(centre: float, half: float, lo: float, hi: float, cell: float, refine: int) -> FloatArray | None:
+def _near_grid(centre: float, half: float, lo: float, hi: float, cell: float, refine: int,
+               xatol: float) -> FloatArray | None:
     """The grid for a guess: the end cell where the centre is an end of [lo, hi], else the span
-    centre +- half within [lo, hi] (None where that is empty)."""
+    centre +- half within [lo, hi] (None where that is empty); half 0 inside: centre +- refine
+    xatol / 2 (a last grid, spaced xatol), None where that reaches an end (an end's minimum is
+    the end cell's grid to find: a dip beside it must be looked for)."""
     if not hi > lo:
         return None
     if centre >= hi:
         a, b = hi - cell, hi
     elif centre <= lo:
         a, b = lo, lo + cell
+    elif half == 0.0:
+        a, b = centre - 0.5 * refine * xatol, centre + 0.5 * refine * xatol
+        return np.linspace(a, b, refine + 1) if lo < a and b < hi else None
     else:
         a, b = max(centre - half, lo), min(centre + half, hi)
     return np.linspace(a, b, refine + 1) if b > a else None

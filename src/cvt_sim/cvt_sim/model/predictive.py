@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,15 +106,18 @@ def actuator_for(reference: float) -> Actuator:
 
 def solve_horizon(model: Plant, references: list[float], period: float, *,
                   limits: ActuatorLimits | None = None, settings: PredictiveSettings | None = None,
-                  warm: list[float] | None = None) -> Plan:
+                  warm: list[float] | None = None, trend: Sequence[float | None] = ()) -> Plan:
     """Minimise the predicted tracking error over ``len(references)`` periods of ``period`` [s].
 
     ``model`` stands at the first period's start (it is not changed);
     ``references`` [N*m] are the per-period mean references; ``warm`` an
-    earlier plan's on-times to start from.
+    earlier plan's on-times to start from; ``trend`` a foretold on-time [s] per
+    period (None: none), each searched on a last grid in its period's first batch:
+    where it holds the minimum, that search ends there.
     """
     t_start = time.perf_counter()
-    search = _HorizonSearch(model, references, period, limits or ActuatorLimits(), settings or PredictiveSettings())
+    search = _HorizonSearch(model, references, period, limits or ActuatorLimits(), settings or PredictiveSettings(),
+                            trend)
     best, plan = search.solve(warm)
     return Plan(plan, search.acts, list(references), period, best, time.perf_counter() - t_start, search.evals)
 
@@ -136,8 +140,9 @@ class _HorizonSearch:
     """One solve: the exact predictions it runs, cached by plan prefix, and the descent over them."""
 
     def __init__(self, model: Plant, references: list[float], period: float, limits: ActuatorLimits,
-                 settings: PredictiveSettings) -> None:
+                 settings: PredictiveSettings, trend: Sequence[float | None] = ()) -> None:
         self.model = model
+        self.trend = list(trend)
         self.references = references
         self.period = period
         self.limits = limits
@@ -275,6 +280,9 @@ class _HorizonSearch:
         if hi - lo <= settings.xatol:
             return [(float(cost(np.array([hi]))[0]), hi)], taken
         guesses = [] if guess is None or guess <= 0.0 else [(guess, GUESS_CELLS * settings.xatol)]
+        foretold = self.trend[j] if j < len(self.trend) else None
+        if foretold is not None:
+            guesses.append((foretold, 0.0))  # (half-width 0: a last grid)
         x, v = minimize_on_grids(cost, lo, hi, GRID, xatol=settings.xatol, rounds=settings.max_evaluations,
                                  guesses=guesses)
         return [(v, limits.project(x, period))], taken

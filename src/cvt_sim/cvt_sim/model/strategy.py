@@ -22,7 +22,7 @@ from __future__ import annotations
 import enum
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -209,8 +209,25 @@ def _threshold(ctrl: PwmController, model: Plant, reference: Reference, period: 
 
 # optimal: a guess's grid spans four times how far that answer moved from the one two periods
 # before it (a pulse that alternates between two lengths repeats every other period), and at
-# least this [s]: 16 times the 1 ns the search resolves.
+# least this [s]: 16 times the 1 ns the search resolves. Beside them, a last grid (1 ns apart)
+# on the trend (trend_guess): in steady driving the answers move smoothly, the trend meets the
+# next within a few ns, and the search then ends with its first batch.
 GUESS_SPAN = 2.5e-7
+RECENT_KEPT = 5  # answers kept for the guesses
+
+
+def trend_guess(recent: Sequence[float]) -> float | None:
+    """The next answer of a sequence (the latest first) on its trend: the line through the last
+    two, or, where the answers alternate between two lengths (braking), through the last two
+    of the same phase; whichever would have foretold the latest answer better."""
+    if len(recent) < 2:
+        return None
+    step = 2.0 * recent[0] - recent[1]
+    if len(recent) < 5:
+        return step
+    by_one = abs(recent[0] - (2.0 * recent[1] - recent[2]))
+    by_two = abs(recent[0] - (2.0 * recent[2] - recent[4]))
+    return 2.0 * recent[1] - recent[3] if by_two < by_one else step
 
 
 def _optimal(ctrl: PwmController, model: Plant, reference: Reference, period: float) -> PwmCommand:
@@ -222,8 +239,11 @@ def _optimal(ctrl: PwmController, model: Plant, reference: Reference, period: fl
             recent = []
         guesses = [(recent[j], max(4.0 * abs(recent[j] - recent[j + 2]) if j + 2 < len(recent) else 0.0,
                                    GUESS_SPAN)) for j in range(min(2, len(recent)))]
+        trend = trend_guess(recent)
+        if trend is not None:
+            guesses.append((trend, 0.0))  # (half-width 0: a last grid)
         on = optimal_on_time(m, ref, period=p, actuator=a, grid=24, max_on_time=top, guesses=guesses)[0]
-        ctrl.recent_on = (a, [on, *recent[:3]])
+        ctrl.recent_on = (a, [on, *recent[:RECENT_KEPT - 1]])
         return on
 
     return _one_period(ctrl, model, reference, period, rule)
@@ -236,8 +256,16 @@ def _predictive(ctrl: PwmController, model: Plant, reference: Reference, period:
     if ctrl.plan is not None and ctrl.plan.period == period and len(ctrl.plan.on_times) == len(refs) > 1:
         warm = [*ctrl.plan.on_times[1:], ctrl.plan.on_times[-1]]
         warm = [w if actuator_for(r) is not Actuator.NONE else 0.0 for w, r in zip(warm, refs, strict=True)]
-    ctrl.plan = solve_horizon(model, refs, period, limits=s.limits, settings=s.predictive, warm=warm)
-    return ctrl.plan.command(0)
+    act, recent = ctrl.recent_on
+    trend: list[float | None] = []
+    if len(recent) >= 2:  # the line through the last two answers, over the periods that act the same way
+        step = recent[0] - recent[1]
+        trend = [recent[0] + (j + 1) * step if actuator_for(r) is act else None for j, r in enumerate(refs)]
+    ctrl.plan = solve_horizon(model, refs, period, limits=s.limits, settings=s.predictive, warm=warm, trend=trend)
+    first = ctrl.plan.command(0)
+    kept = recent if first.actuator is act else []
+    ctrl.recent_on = (first.actuator, [first.on_time, *kept[:RECENT_KEPT - 1]] if first.on_time > 0.0 else [])
+    return first
 
 
 # The strategies: a new one adds its enum member, its module and its row here.
