@@ -202,8 +202,9 @@ def test_a_foretold_plan_is_the_same_plan_to_the_searchs_tolerance_in_fewer_batc
         assert abs(a - b) <= 2.0 * settings.xatol
     assert foretold.cost == pytest.approx(warm.cost, rel=1e-4)  # (1e-7 s of on-time moves it ~1e-5)
     # One batch per period's search (two predictions for the first: its period and the next), the
-    # prefix of the warm plan's first on-time, and one for the branches' first periods.
-    assert len(calls) == 5 < warm_calls, (len(calls), warm_calls)
+    # prefix of the warm plan's first on-time, and no batch for the branches' first periods
+    # (each search's first batch holds them).
+    assert len(calls) == 4 < warm_calls, (len(calls), warm_calls)
 
 
 @pytest.mark.parametrize("terminal", [0, 1, 2])

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import roadload
-from .batch import predict_periods, threshold_on_times
+from .batch import BoolArray, predict_periods, threshold_on_times
 from .commands import PwmCommand
 from .control import minimize_on_grids, threshold_on_time
 from .modes import N_AUG, TOUT, W3, Actuator, FloatArray
@@ -155,6 +155,9 @@ class _HorizonSearch:
         # Each plan prefix's end: one batch prediction (a plant run only where that is not exact).
         self.root = _Prefix(0.0, model.augmented_state(), model)
         self.prefixes: dict[tuple[float, ...], _Prefix] = {(): self.root}
+        # The first period of each batch costs() ran, by the prefix it ran from (id): on-times,
+        # that period's ∫(y - r)², end states, exact. extend() takes a prefix from them.
+        self.firsts: dict[int, list[tuple[FloatArray, FloatArray, FloatArray, BoolArray]]] = {}
 
     def run(self, start: Plant, j: int, ons: list[float]) -> tuple[float, Plant]:
         """Cost of periods j.. from ``start`` with on-times ``ons`` (for j, j+1, ...), and the end plant;
@@ -249,6 +252,8 @@ class _HorizonSearch:
             z = b.end
             if params.road_load_active:  # held over each period, updated at its end (as the plant does)
                 z[:, TOUT] = roadload.load_torques(params, z[:, W3])
+            if on is first:
+                self.firsts.setdefault(id(start), []).append((first, b.error_sq, z, b.exact))
         self.evals += m * len(steps)
         for i in np.flatnonzero(~exact).tolist():
             total[i] = self.run(self.plant_at(start), j, [float(first[i]), *rest])[0]
@@ -325,6 +330,16 @@ class _HorizonSearch:
             return
         parent, j = self.prefix(head), len(head)
         act, ref = self.acts[j], self.references[j]
+        if act is not Actuator.NONE:  # a candidate a search's batch from this parent ran already
+            for us, costs, ends, exact in self.firsts.get(id(parent), []):
+                for u in list(todo):
+                    hit = np.flatnonzero(us == u)
+                    if hit.size and exact[hit[0]]:
+                        i = int(hit[0])
+                        self.prefixes[(*head, u)] = _Prefix(float(costs[i]), ends[i].copy(), None, parent, j, u)
+                        todo.remove(u)
+            if not todo:
+                return
         on = np.array(todo) if act is not Actuator.NONE else np.zeros(len(todo))
         b = predict_periods(self.model.tables, parent.state, act, on, self.period, ref)
         self.evals += len(todo)
