@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import bisect
 import os
+import statistics
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -44,6 +46,12 @@ if TYPE_CHECKING:
 # Simulated time 0 lies this far ahead of the instant the clock starts (or is reset)
 # [s]: the first period is planned before its first sample is due.
 LEAD = 0.05
+# The next period is planned once its command has come, or, on the last command, this long
+# [s] plus PLAN_LEAD_FACTOR times the median of the last PLAN_TIMES_KEPT plans' wall times
+# before it starts: a plan made before the command comes is made again when it does.
+PLAN_LEAD = 0.002
+PLAN_LEAD_FACTOR = 2.0
+PLAN_TIMES_KEPT = 21
 
 
 @dataclass
@@ -83,6 +91,8 @@ class RealtimeClock:
         self.published_cycles = 0
         self.plan_waits = 0              # deadlines reached before their plan was ready
         self.just_published = threading.Event()  # set by each sample published: the planner's cue
+        self.plan_times: deque[float] = deque(maxlen=PLAN_TIMES_KEPT)  # the last plans' wall times [s]
+        self.plans_made = 0              # plans computed, kept or not
         self.publish_failures = 0        # messages a writer refused (a reader too far behind)
         self.busy = (0.0, 0.0)           # the publishing thread's (CPU, wall) time while it ran [s]
         self.reading = (True, True, True, True)  # which sample streams have readers (Streams.read), once a period
@@ -153,7 +163,7 @@ class RealtimeClock:
         log = self.node.get_logger()
         log.info(f"published {self.published_samples} samples and {self.published_cycles} period reports "
                  f"({self.plan_waits} deadlines reached before their period was planned, {self.publish_failures} "
-                 "messages refused by a writer)")
+                 f"messages refused by a writer); {self.plans_made} periods planned")
         log.info(f"timing: {self.lateness.summary()}; {self.node.counters.overruns} overruns")
         cpu, wall = self.busy
         if wall > 0:
@@ -186,6 +196,7 @@ class RealtimeClock:
             with self.cond:
                 while node.running and (not self.started or len(self.plans) >= 2):
                     self.cond.wait(0.5)
+                self._await_command()
                 if not node.running:
                     return
             # Compute just after a sample went out, so that the work (a fraction of a
@@ -200,14 +211,31 @@ class RealtimeClock:
                 cmd, trip = self._command_for(base) if base.offset == 0.0 else (None, False)
                 sample_ns = node.sample_ns * self.stride
                 epoch = node.epoch_ns
+            t0 = time.monotonic()
             start = base.clone()
             run = run_period(base, sample_ns, cmd)
             msgs = node.wire.encode_period(run, epoch, node.faults, base.params)
             plan = Plan(run.period_index, start, base, msgs, trip, msgs.times_ns.tolist())
+            self.plan_times.append(time.monotonic() - t0)
+            self.plans_made += 1
             with self.cond:
                 if gen == self.gen:
                     self.plans.append(plan)
                     self.cond.notify_all()
+
+    def _await_command(self) -> None:
+        """With only the period being published planned (node.cond held): wait for the next one's
+        command, until the plan lead before that period starts (a plan on the last command is
+        made again when the command comes, and the controller's answer usually comes in time)."""
+        while self.node.running and self.started and len(self.plans) == 1:
+            nxt = self.plans[0].end
+            if nxt.offset != 0.0 or (self.next_command is not None and self.next_command[0] == nxt.period_index):
+                return
+            lead = PLAN_LEAD + PLAN_LEAD_FACTOR * (statistics.median(self.plan_times) if self.plan_times else 0.0)
+            left = self.wall0 + self.plans[0].msgs.end_ns / 1e9 - lead - time.monotonic()
+            if left <= 0.0:
+                return
+            self.cond.wait(left)
 
     def _command_for(self, base: Plant) -> tuple[PwmCommand | None, bool]:
         """What period base.period_index runs: the command that came for it, the watchdog's release
