@@ -125,7 +125,7 @@ class PwmController:
     def __init__(self, settings: ControllerSettings | None = None) -> None:
         self.settings = settings or ControllerSettings()
         self.plan: Plan | None = None
-        # optimal: the last answers [s], newest first, and their actuator
+        # The last answers [s] (optimal; predictive: the pulses sent), newest first, and their actuator
         self.recent_on: tuple[Actuator, list[float]] = (Actuator.NONE, [])
         self.worst_solve_time = 0.0
         self.last_solve_time = 0.0  # the last decision's wall time [s]
@@ -222,12 +222,12 @@ def trend_guess(recent: Sequence[float]) -> float | None:
     of the same phase; whichever would have foretold the latest answer better."""
     if len(recent) < 2:
         return None
-    step = 2.0 * recent[0] - recent[1]
+    line = 2.0 * recent[0] - recent[1]
     if len(recent) < 5:
-        return step
+        return line
     by_one = abs(recent[0] - (2.0 * recent[1] - recent[2]))
     by_two = abs(recent[0] - (2.0 * recent[2] - recent[4]))
-    return 2.0 * recent[1] - recent[3] if by_two < by_one else step
+    return 2.0 * recent[1] - recent[3] if by_two < by_one else line
 
 
 def _optimal(ctrl: PwmController, model: Plant, reference: Reference, period: float) -> PwmCommand:
