@@ -228,8 +228,9 @@ class RealtimeClock:
         command, until the plan lead before that period starts (a plan on the last command is
         made again when the command comes, and the controller's answer usually comes in time)."""
         while self.node.running and self.started and len(self.plans) == 1:
-            nxt = self.plans[0].end
-            if nxt.offset != 0.0 or (self.next_command is not None and self.next_command[0] == nxt.period_index):
+            # (A plan ends where the next period starts: run_period leaves the plant there.)
+            nxt = self.plans[0].end.period_index
+            if self.next_command is not None and self.next_command[0] == nxt:
                 return
             lead = PLAN_LEAD + PLAN_LEAD_FACTOR * (statistics.median(self.plan_times) if self.plan_times else 0.0)
             left = self.wall0 + self.plans[0].msgs.end_ns / 1e9 - lead - time.monotonic()
