@@ -443,3 +443,35 @@ def test_a_node_that_exits_leaves_no_shared_memory_behind(nodes: Nodes, probe: P
         os.killpg(p.pid, signal.SIGINT)
         assert p.wait(timeout=30) == 0, nodes.log(name)[-2000:]
         assert not segments() - before, (name, sorted(segments() - before))
+
+
+def test_every_sample_after_a_real_time_reset_carries_the_new_time_origin(nodes: Nodes, probe: Probe) -> None:
+    """A stamp is the time origin plus the sample's simulated time, and a reset moves the origin.
+
+    With no controller the planner spends most of each period waiting for a command; a
+    reset in that wait once let it plan the new run's first period on the old origin: a
+    controller took that period for the old run's, and the plant refused its next command
+    for a stamp seconds ahead.
+    """
+    from std_srvs.srv import Trigger
+
+    nodes.start("plant", "-p", "publish_rate_hz:=100.0")
+    client = probe.node.create_client(Trigger, "/cvt/reset")
+    assert client.wait_for_service(timeout_sec=10.0)
+    assert probe.spin_until(lambda: len(probe.states) >= 20, 20.0), nodes.log("plant")[-2000:]
+
+    def origin(s: Any) -> int:
+        return stamp_ns(s) - round((s.period_start + s.time_in_period) * 1e9)
+
+    for reset in range(6):
+        probe.spin_until(lambda: False, 0.13 + 0.011 * reset)  # resets at several points of a period
+        assert probe.call(client, Trigger.Request()).success
+        n = len(probe.states)
+        assert probe.spin_until(lambda: any(s.period_index >= 2 for s in probe.states[n:]), 10.0)
+        # The new run: from the last sample of period 0 that came before period 1 did.
+        after = probe.states[n:]
+        first = max(i for i, s in enumerate(after[:next(i for i, s in enumerate(after) if s.period_index == 1)])
+                    if s.period_index == 0 and (i == 0 or after[i - 1].period_index != 0))
+        run = after[first:]
+        origins = {origin(s) for s in run}
+        assert max(origins) - min(origins) < 1000, (reset, [(s.period_index, origin(s)) for s in run])

@@ -194,9 +194,8 @@ class RealtimeClock:
         node = self.node
         while node.running:
             with self.cond:
-                while node.running and (not self.started or len(self.plans) >= 2):
-                    self.cond.wait(0.5)
-                self._await_command()
+                while node.running and (wait := self._plan_wait()) is not None:
+                    self.cond.wait(wait)
                 if not node.running:
                     return
             # Compute just after a sample went out, so that the work (a fraction of a
@@ -206,6 +205,8 @@ class RealtimeClock:
                 self.just_published.clear()
                 self.just_published.wait(self.node.sample_ns * self.stride / 1e9)
             with self.cond:
+                if self._plan_wait() is not None:  # reset meanwhile: no plan on the old time origin
+                    continue
                 gen = self.gen
                 base = (self.plans[-1].end if self.plans else self.base).clone()
                 cmd, trip = self._command_for(base) if base.offset == 0.0 else (None, False)
@@ -223,20 +224,26 @@ class RealtimeClock:
                     self.plans.append(plan)
                     self.cond.notify_all()
 
-    def _await_command(self) -> None:
-        """With only the period being published planned (node.cond held): wait for the next one's
-        command, until the plan lead before that period starts (a plan on the last command is
-        made again when the command comes, and the controller's answer usually comes in time)."""
-        while self.node.running and self.started and len(self.plans) == 1:
-            # (A plan ends where the next period starts: run_period leaves the plant there.)
-            nxt = self.plans[0].end.period_index
-            if self.next_command is not None and self.next_command[0] == nxt:
-                return
-            lead = PLAN_LEAD + PLAN_LEAD_FACTOR * (statistics.median(self.plan_times) if self.plan_times else 0.0)
-            left = self.wall0 + self.plans[0].msgs.end_ns / 1e9 - lead - time.monotonic()
-            if left <= 0.0:
-                return
-            self.cond.wait(left)
+    def _plan_wait(self) -> float | None:
+        """How long [s] the planner waits before it plans the next period (node.cond held); None: now.
+
+        It plans nothing before the clock starts (a plan carries the time origin in its stamps),
+        nor more than the period being published and the next. That next one it plans once its
+        command has come, or, on the last command, the plan lead before the period starts (a plan
+        on the last command is made again when the command comes, and the controller's answer
+        usually comes in time).
+        """
+        if not self.started or len(self.plans) >= 2:
+            return 0.5
+        if not self.plans:
+            return None
+        # (A plan ends where the next period starts: run_period leaves the plant there.)
+        nxt = self.plans[0].end.period_index
+        if self.next_command is not None and self.next_command[0] == nxt:
+            return None
+        lead = PLAN_LEAD + PLAN_LEAD_FACTOR * (statistics.median(self.plan_times) if self.plan_times else 0.0)
+        left = self.wall0 + self.plans[0].msgs.end_ns / 1e9 - lead - time.monotonic()
+        return left if left > 0.0 else None
 
     def _command_for(self, base: Plant) -> tuple[PwmCommand | None, bool]:
         """What period base.period_index runs: the command that came for it, the watchdog's release
@@ -272,13 +279,14 @@ class RealtimeClock:
         node = self.node
         while node.running:
             with self.cond:
+                if self.reset_wall:  # (before waiting for a plan: none is made until the clock restarts)
+                    self._start_wall()
                 due = self._peek()
             if due is None:
                 continue
             self._sleep_until(self.wall0 + due / 1e9)
             with self.cond:
                 if self.reset_wall:
-                    self._start_wall()
                     continue
                 out = self._take()
                 live = node.live()
