@@ -95,6 +95,15 @@ def _steady_mean(h: TwoHosts, n: int, skip: int = 10, timeout: float = 60.0) -> 
     return sum(x["mean"] for x in driven) / len(driven)
 
 
+def _evidence(h: TwoHosts) -> str:
+    """For a failed check: the first periods after the reset and what the plant warned of."""
+    first = [(x["i"], round(x["mean"], 1), x["wd"]) for x in h.after_reset()[:15]]
+    log = h.tmp / "plant.log"
+    warned = [line for line in log.read_text().splitlines() if "WARN" in line or "ERROR" in line] \
+        if log.exists() else []
+    return f"periods after the reset (index, mean N*m, watchdog): {first}; plant warnings: {warned[-5:]}"
+
+
 @needs_netns
 def test_over_the_link_tracks_and_the_watchdog_guards_a_cut(hosts: TwoHosts) -> None:
     up = subprocess.run([TWO_HOST, "up"], capture_output=True, text=True, timeout=30)
@@ -102,7 +111,7 @@ def test_over_the_link_tracks_and_the_watchdog_guards_a_cut(hosts: TwoHosts) -> 
     _run_loop(hosts)
     # Over the link as on one host: the model alone gives 601.8 N*m from rest.
     mean = _steady_mean(hosts, 20)
-    assert abs(mean - 600.0) <= 0.02 * 600.0, mean
+    assert abs(mean - 600.0) <= 0.02 * 600.0, (mean, _evidence(hosts))
     n_before = len(hosts.records())
     subprocess.run([TWO_HOST, "cut"], check=True, timeout=10)
     # No command crosses: the plant releases both switches within its 3-period timeout.
@@ -154,4 +163,4 @@ def test_with_5ms_delay_and_packet_loss_the_loop_still_tracks(hosts: TwoHosts, l
         longest = max(longest, run)
     # Three flagged in a row need four commands lost in a row (5 %: p ~ 2.5e-4 per window).
     assert len(window) == 40 and longest <= 2, [x["i"] for x in window if x["wd"]]
-    assert abs(mean - 600.0) <= 0.03 * 600.0, mean
+    assert abs(mean - 600.0) <= 0.03 * 600.0, (mean, _evidence(hosts))
