@@ -26,7 +26,6 @@ running balance. Whole periods with their samples are what
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +36,7 @@ from .energy import EnergyLedger, StoredEnergy, stored_energy
 from .events import AT_ONE_INSTANT, ROUNDING, extrema, first_crossing, scan_grid
 from .modes import AT_REST, N_AUG, N_STATE, TH1, TH2, TH3, TIN, TOUT, W1, W3, Actuator, FloatArray, Mode
 from .params import FIELD_BY_NAME, Parameters
+from .propagator import ModePropagator
 from .report import ModeChange, PeriodAccumulator, PeriodReport
 from .samples import Samples, SampleSink, sample_grid
 from .tables import N_COMMON, ROW_SLIP, ROW_Y, ROW_YD, EventFn, ModeTables, build_tables
@@ -80,6 +80,24 @@ class _Piece:
     dissipated: float
     peak: float
     low: float
+
+
+@dataclass(frozen=True)
+class PulseTorque:
+    """The spring torque y(t) [N*m] of a pulse held from now (:meth:`Plant.actuated_torque`), t [s] from now."""
+
+    y0: float             # y now [N*m]
+    rows: FloatArray      # its increment's coefficients on the propagator's basis
+    coefficients: list[float]  # the same, as floats (the scalar path)
+    prop: ModePropagator
+
+    def __call__(self, t: float) -> float:
+        """y at one time, summed exactly (math.fsum): what a root finder iterates on."""
+        return self.y0 + math.fsum(a * b for a, b in zip(self.coefficients, self.prop.basis(t), strict=True))
+
+    def at(self, t: FloatArray) -> FloatArray:
+        """y at many times at once (one product; rounding may differ from the scalar's in the last bits)."""
+        return self.y0 + self.rows @ self.prop.basis_rows(t)
 
 
 class Plant:
@@ -151,7 +169,7 @@ class Plant:
         """z = [x, Tin, Tout] now: what the mode tables propagate (a copy)."""
         return self._z()
 
-    def actuated_torque(self, actuator: Actuator) -> Callable[[float], float]:
+    def actuated_torque(self, actuator: Actuator) -> PulseTorque:
         """y(t) [N*m], t [s] from now, if ``actuator`` were switched on now and held.
 
         Exact (the actuated modes have no state events): for predicting when
@@ -161,10 +179,8 @@ class Plant:
             raise ValueError("actuator must be clutch or brake")
         tables = self.tables[Mode.ENGAGED if actuator is Actuator.CLUTCH else Mode.BRAKED]
         z = self._z()
-        hy = (tables.op @ z).reshape(-1, tables.prop.n_basis)[ROW_Y].tolist()
-        y0 = float(tables.full[:, ROW_Y] @ z)
-        basis = tables.prop.basis
-        return lambda t: y0 + math.fsum(a * b for a, b in zip(hy, basis(t), strict=True))
+        hy = (tables.op @ z).reshape(-1, tables.prop.n_basis)[ROW_Y]
+        return PulseTorque(float(tables.full[:, ROW_Y] @ z), hy, hy.tolist(), tables.prop)
 
     def set_state(self, state: FloatArray, *, time: float | None = None) -> None:
         """Overwrite the state x = [theta1, theta3, omega1, omega3, theta2] (e.g. from a measurement)."""

@@ -1,0 +1,77 @@
+"""The threshold rule's on-time: the first crossing of its level, found by a scan and brentq."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import brentq
+
+from cvt_sim.model import Actuator, Parameters, Plant, PwmCommand, threshold_on_time
+from cvt_sim.model.plant import PulseTorque
+
+SCAN = 64
+
+
+def _point_by_point(model: Plant, reference: float, margin: float, period: float, actuator: Actuator) -> float:
+    """The rule's definition, one scalar sum per scan point."""
+    sign = 1.0 if actuator is Actuator.CLUTCH else -1.0
+    level = reference + sign * margin * abs(reference)
+    y = model.actuated_torque(actuator)
+
+    def excess(t: float) -> float:
+        return sign * (y(t) - level)
+
+    if excess(0.0) >= 0.0:
+        return 0.0
+    prev = 0.0
+    for i in range(1, SCAN + 1):
+        t = period * i / SCAN
+        if excess(t) >= 0.0:
+            return float(brentq(excess, prev, t, xtol=1e-13))
+        prev = t
+    return period
+
+
+def _states() -> list[tuple[Plant, float, Actuator]]:
+    """Plants along a threshold-driven run: rest, a launch, holds at three torques, and braking."""
+    plant = Plant(Parameters())
+    out = []
+    for ref in [600.0] * 12 + [300.0] * 6 + [900.0] * 6 + [-400.0] * 12:
+        act = Actuator.CLUTCH if ref > 0 else Actuator.BRAKE
+        out.append((plant.clone(), ref, act))
+        on = threshold_on_time(plant, ref, period=0.02, actuator=act)
+        plant.run_periods([PwmCommand(act, on, 0.02, ref)])
+    return out
+
+
+def test_the_rule_gives_the_point_by_point_scans_answer() -> None:
+    kinds = set()
+    for model, ref, act in _states():
+        for margin, period in ((0.01, 0.02), (0.0, 0.005), (0.05, 0.05)):
+            u = threshold_on_time(model, ref, margin=margin, period=period, actuator=act)
+            assert u == _point_by_point(model, ref, margin, period, act), (ref, act, margin, period)
+            kinds.add("past" if u == 0.0 else "never" if u == period else "crossed")
+    assert kinds == {"past", "never", "crossed"}  # every branch was taken
+
+
+def test_a_scan_point_the_product_misjudges_is_scanned_again() -> None:
+    """Where the product puts a point on the wrong side of the level (rounding), the answer is
+    still the scalar scan's: here it claims a crossing at every point."""
+    model, ref, act = next((m, r, a) for m, r, a in _states()[3:]
+                           if 0.0 < _point_by_point(m, r, 0.01, 0.02, a) < 0.02)
+    assert act is Actuator.CLUTCH  # (a torque far above the level is past it, for the clutch)
+
+    class Early(PulseTorque):
+        def at(self, t: np.ndarray) -> np.ndarray:
+            return np.full(t.shape, 1e9)
+
+    class Misjudged(Plant):
+        def actuated_torque(self, actuator: Actuator) -> PulseTorque:
+            y = super().actuated_torque(actuator)
+            return Early(y.y0, y.rows, y.coefficients, y.prop)
+
+    trial = model.clone()
+    trial.__class__ = Misjudged
+    want = _point_by_point(model, ref, 0.01, 0.02, act)
+    assert threshold_on_time(trial, ref, period=0.02, actuator=act) == want
+    y = model.actuated_torque(act)
+    assert abs(y(want) - 1.01 * ref) < 1e-6  # and that is where the torque reaches the level
