@@ -49,16 +49,17 @@ def test_the_rule_gives_the_point_by_point_scans_answer() -> None:
         for margin, period in ((0.01, 0.02), (0.0, 0.005), (0.05, 0.05)):
             u = threshold_on_time(model, ref, margin=margin, period=period, actuator=act)
             assert u == _point_by_point(model, ref, margin, period, act), (ref, act, margin, period)
-            kinds.add("past" if u == 0.0 else "never" if u == period else "crossed")
-    assert kinds == {"past", "never", "crossed"}  # every branch was taken
+            kinds.add("past" if u == 0.0 else "never" if u == period else
+                      "in the first span" if u <= period / SCAN else "later")
+    assert kinds == {"past", "never", "in the first span", "later"}  # every branch was taken
 
 
 def test_a_scan_point_the_product_misjudges_is_scanned_again() -> None:
     """Where the product puts a point on the wrong side of the level (rounding), the answer is
     still the scalar scan's: here it claims a crossing at every point."""
-    model, ref, act = next((m, r, a) for m, r, a in _states()[3:]
-                           if 0.0 < _point_by_point(m, r, 0.01, 0.02, a) < 0.02)
-    assert act is Actuator.CLUTCH  # (a torque far above the level is past it, for the clutch)
+    margin, period = 0.0, 0.005
+    model, ref, act = next((m, r, a) for m, r, a in _states() if a is Actuator.CLUTCH  # (far above: past it)
+                           and period / SCAN < _point_by_point(m, r, margin, period, a) < period)
 
     class Early(PulseTorque):
         def at(self, t: np.ndarray) -> np.ndarray:
@@ -71,7 +72,7 @@ def test_a_scan_point_the_product_misjudges_is_scanned_again() -> None:
 
     trial = model.clone()
     trial.__class__ = Misjudged
-    want = _point_by_point(model, ref, 0.01, 0.02, act)
-    assert threshold_on_time(trial, ref, period=0.02, actuator=act) == want
+    want = _point_by_point(model, ref, margin, period, act)
+    assert threshold_on_time(trial, ref, margin=margin, period=period, actuator=act) == want
     y = model.actuated_torque(act)
-    assert abs(y(want) - 1.01 * ref) < 1e-6  # and that is where the torque reaches the level
+    assert abs(y(want) - (1.0 + margin) * ref) < 1e-6  # and that is where the torque reaches the level

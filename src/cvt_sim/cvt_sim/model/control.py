@@ -44,20 +44,23 @@ def threshold_on_time(model: Plant, reference: float, *, margin: float = 0.01,
     if excess(0.0) >= 0.0:
         return 0.0
     # The actuated torque is a sum of a few exponentials: a fine scan cannot
-    # step over its first crossing, which brentq then pins down. The scan's
+    # step over its first crossing, which brentq then pins down. In a hold most
+    # pulses reach the level before the scan's first point; past it, the other
     # points in one product (a pulse that never gets there, a third of the
-    # threshold rule's periods, cost 64 scalar sums). brentq needs its ends'
-    # signs to differ on the scalar sum it solves: where the product's rounding
-    # put a point within rounding of the level on the other side, the scan is
-    # made again point by point.
+    # demo's periods, cost 64 scalar sums). brentq needs its ends' signs to
+    # differ on the scalar sum it solves: where the product's rounding put a
+    # point within rounding of the level on the other side, the scan is made
+    # again point by point.
+    first = period / scan
+    if excess(first) >= 0.0:
+        return float(brentq(excess, 0.0, first, xtol=1e-13))
     grid = period * np.arange(1, scan + 1) / scan  # as period * i / scan, point for point
-    reached = np.flatnonzero(sign * (y.at(grid) - level) >= 0.0)
+    reached = np.flatnonzero(sign * (y.at(grid[1:]) - level) >= 0.0)
     if reached.size == 0:
         return period
-    k = int(reached[0])
-    prev = float(grid[k - 1]) if k > 0 else 0.0
-    if excess(float(grid[k])) >= 0.0 and (k == 0 or excess(prev) < 0.0):
-        return float(brentq(excess, prev, float(grid[k]), xtol=1e-13))
+    k = int(reached[0]) + 1
+    if excess(float(grid[k])) >= 0.0 and excess(float(grid[k - 1])) < 0.0:
+        return float(brentq(excess, float(grid[k - 1]), float(grid[k]), xtol=1e-13))
     prev = 0.0
     for i in range(1, scan + 1):
         t = period * i / scan
