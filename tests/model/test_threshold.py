@@ -12,23 +12,17 @@ SCAN = 64
 
 
 def _point_by_point(model: Plant, reference: float, margin: float, period: float, actuator: Actuator) -> float:
-    """The rule's definition, one scalar sum per scan point."""
-    sign = 1.0 if actuator is Actuator.CLUTCH else -1.0
-    level = reference + sign * margin * abs(reference)
+    """The rule's definition: the first scan point at or past the level (each a scalar sum),
+    brentq in the span before it; 0 when already past, the period when none gets there."""
     y = model.actuated_torque(actuator)
-
-    def excess(t: float) -> float:
-        return sign * (y(t) - level)
-
-    if excess(0.0) >= 0.0:
-        return 0.0
-    prev = 0.0
-    for i in range(1, SCAN + 1):
-        t = period * i / SCAN
-        if excess(t) >= 0.0:
-            return float(brentq(excess, prev, t, xtol=1e-13))
-        prev = t
-    return period
+    side = 1.0 if actuator is Actuator.CLUTCH else -1.0
+    level = reference + side * margin * abs(reference)
+    points = [0.0, *(period * i / SCAN for i in range(1, SCAN + 1))]
+    past = [side * (y(t) - level) >= 0.0 for t in points]
+    if past[0] or not any(past):
+        return 0.0 if past[0] else period
+    k = past.index(True)
+    return float(brentq(lambda t: side * (y(t) - level), points[k - 1], points[k], xtol=1e-13))
 
 
 def _states() -> list[tuple[Plant, float, Actuator]]:
