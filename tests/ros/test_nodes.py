@@ -468,10 +468,11 @@ def test_every_sample_after_a_real_time_reset_carries_the_new_time_origin(nodes:
         assert probe.call(client, Trigger.Request()).success
         n = len(probe.states)
         assert probe.spin_until(lambda: any(s.period_index >= 2 for s in probe.states[n:]), 10.0)
-        # The new run: from the last sample of period 0 that came before period 1 did.
+        # The new run: the samples of period 0 just before its period 1, and on from there.
         after = probe.states[n:]
-        first = max(i for i, s in enumerate(after[:next(i for i, s in enumerate(after) if s.period_index == 1)])
-                    if s.period_index == 0 and (i == 0 or after[i - 1].period_index != 0))
+        first = next(i for i, s in enumerate(after) if s.period_index == 1)
+        while first > 0 and after[first - 1].period_index == 0:
+            first -= 1
         run = after[first:]
         origins = {origin(s) for s in run}
         assert max(origins) - min(origins) < 1000, (reset, [(s.period_index, origin(s)) for s in run])
