@@ -310,7 +310,9 @@ class Monitor:
     Its readers are not served by an executor: :meth:`poll` takes what is queued
     on them every POLL_INTERVAL. An executor round per message (a thousand a
     second) took half a core of the two the plant and controller run on. The
-    state is taken raw, its few fields read from the bytes.
+    state is taken raw, its few fields read from the bytes. Its own node is spun
+    only until the ready marker is done: ``rclpy.spin_once`` every POLL_INTERVAL
+    cost 0.04-0.07 of a core more on a slow machine.
     """
 
     def __init__(self, lockstep: bool, quiet: bool) -> None:
@@ -424,7 +426,10 @@ def run(args: argparse.Namespace, logs: Path, env: dict[str, str]) -> dict[str, 
                 time.sleep(0.5)
         t0 = time.monotonic()
         while not stop_requested.is_set():
-            rclpy.spin_once(mon.node, timeout_sec=POLL_INTERVAL)  # the ready marker, until it is ready
+            if mon.ready.ready:  # nothing left for an executor: the readers are polled
+                time.sleep(POLL_INTERVAL)
+            else:  # the ready marker's timer
+                rclpy.spin_once(mon.node, timeout_sec=POLL_INTERVAL)
             mon.poll()
             mon.progress()
             if any(p.poll() is not None for p in procs.values()):
