@@ -105,3 +105,33 @@ def test_the_drive_cycle_trace_is_as_long_as_the_demo_says() -> None:
 
     trace = Path(__file__).resolve().parents[2] / "src" / "cvt_sim" / DRIVE_TRACE
     assert load_speed_trace(trace).duration == DRIVE_DURATION
+
+
+def _summary(guard_held: int, tracks: bool) -> dict[str, object]:
+    from cvt_sim.demo import Collected, summarize
+
+    data = Collected(controller={"guard_held": str(guard_held), "solves": "600", "strategy": "optimal"})
+    s = summarize(data, DURATION, realtime=True)
+    phase = {"phase": "hold", "setpoint": 100.0, "periods": 130, "mean_torque_error": -19.0,
+             "rms_torque_error": 72.6, "ripple_floor": 32.1, "bound": 48.2, "tracks": tracks,
+             "work_into_vehicle_J": 2707.2, "flywheel_energy_change_J": -48674.6, "dissipated_J": 46081.7,
+             "efficiency": 0.0555}
+    s.update(phases=[phase], strategy="optimal", period_mode="adaptive", clock="realtime")
+    return s
+
+
+def test_a_real_time_summary_puts_a_missed_phase_down_to_the_solve_guard_where_it_held_the_periods(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from cvt_sim.demo import Collected, print_summary, summarize
+
+    assert "controller" not in summarize(Collected(controller={"guard_held": "9", "solves": "10"}), DURATION,
+                                         realtime=False)  # lockstep has no guard
+    held = _summary(500, tracks=False)
+    assert held["controller"] == {"guard_held": 500, "solves": 600}
+    print_summary(held)
+    out = capsys.readouterr().out
+    assert "solve guard lengthened 500 of 600 periods" in out and "too long for the shortest period" in out
+    print_summary(_summary(500, tracks=True))  # every phase tracked: the count alone
+    print_summary(_summary(100, tracks=False))  # a miss the guard does not explain
+    out = capsys.readouterr().out
+    assert out.count("solve guard lengthened") == 2 and "too long" not in out

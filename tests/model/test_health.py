@@ -13,6 +13,8 @@ def test_levels_follow_the_thresholds() -> None:
     assert judge("plant", {"overloaded": 1.0, "watchdog_active": 1.0}, {}).message.startswith("cannot hold")
     assert judge("controller", {"solve_share_max": 0.6}, {}).level is Level.WARN
     assert judge("controller", {"solve_share_max": 1.2}, {}).level is Level.ERROR
+    assert judge("controller", {"guard_share": 0.4}, {}).level is Level.OK
+    assert "guard" in judge("controller", {"guard_share": 0.9}, {}).message
     assert judge("recorder", {"disk_free_mb": 500.0}, {}).level is Level.WARN
     assert judge("recorder", {"disk_free_mb": 50.0}, {}).level is Level.ERROR
     assert judge("recorder", {"disk_free_mb": 5e4}, {}).level is Level.OK

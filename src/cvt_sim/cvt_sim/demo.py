@@ -40,6 +40,10 @@ DRIVE_PHASE = "drive cycle"
 TRACKING_SHARE = 0.10  # a phase tracks within 10 % RMS of |setpoint| ...
 RIPPLE_MARGIN = 1.5    # ... or within 1.5 times the ripple floor where that is higher (see ripple_floor)
 POLL_INTERVAL = 0.01   # the monitor takes what its readers hold this often [s]
+CONTROLLER_STATUS = "cvt_sim: controller"  # its status on /diagnostics
+# A real-time phase that misses its bound is put down to the controller's speed where the solve
+# guard lengthened at least this share of the periods (the periods then run long, the ripple too).
+GUARD_NOTE = 0.25
 
 
 @dataclass(frozen=True)
@@ -73,6 +77,7 @@ class Collected:
     lags: list[float] = field(default_factory=list)  # DDS source time less stamp [s]: its drift is the plant's
     output_speeds: dict[int, float] = field(default_factory=dict)  # omega3 [rad/s] at each period's first sample
     last_state: Any = None
+    controller: dict[str, str] = field(default_factory=dict)  # the controller's last /diagnostics values
 
 
 def ripple_floor(reports: list[Any], output_speeds: dict[int, float], spring_rate: float,
@@ -162,7 +167,11 @@ def summarize(data: Collected, duration: float, realtime: bool = True, spring_ra
         timing["flywheel_state_of_charge_end"] = float(st["flywheel_state_of_charge"])
         timing.update({"overruns": int(st["overruns"]), "late_commands": int(st["late_commands"]),
                        "watchdog_trips": int(st["watchdog_trips"]), "energy_residual_J": float(st["energy_residual"])})
-    return {"duration": duration, "phases": phases, "timing": timing, "cycles": len(data.cycles)}
+    out: dict[str, Any] = {"duration": duration, "phases": phases, "timing": timing, "cycles": len(data.cycles)}
+    c = data.controller
+    if realtime and "guard_held" in c and "solves" in c:
+        out["controller"] = {"guard_held": int(c["guard_held"]), "solves": int(c["solves"])}
+    return out
 
 
 def print_summary(s: dict[str, Any]) -> None:
@@ -206,6 +215,13 @@ def print_summary(s: dict[str, Any]) -> None:
               + (f"simulated time against the wall clock drifted {t['drift_s'] * 1e3:.3f} ms; "
                  if "drift_s" in t else "")
               + f"energy residual {t.get('energy_residual_J', float('nan')):.2e} J")
+    g = s.get("controller")
+    if g and g["solves"]:
+        line = f"controller: its solve guard lengthened {g['guard_held']} of {g['solves']} periods (its last report)"
+        if g["guard_held"] >= GUARD_NOTE * g["solves"] and not all(p.get("tracks", True) for p in s["phases"]):
+            line += (":\n  its answers took too long for the shortest period on this machine, so the periods ran "
+                     "long and the ripple with them;\n  `--clock lockstep` runs the same controller without deadlines")
+        print(line)
     lost = s.get("analysis", {}).get("losses")
     if lost is not None and lost.get("counted"):
         none = ", ".join(lost["topics_without_messages"])
@@ -316,6 +332,7 @@ class Monitor:
     """
 
     def __init__(self, lockstep: bool, quiet: bool) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.node import Node
 
         from cvt_sim_interfaces.msg import CycleReport, PlantState
@@ -339,6 +356,7 @@ class Monitor:
         self.cycle_sub = self.readers.create_subscription(CycleReport, "/cvt/cycle", lambda m: None, qos)
         self.state_sub = self.readers.create_subscription(PlantState, "/cvt/state", lambda m: None, STREAM_QOS,
                                                           raw=True)
+        self.diagnostics_sub = self.readers.create_subscription(DiagnosticArray, "/diagnostics", lambda m: None, 10)
         self.ready = ReadyMarker(self.node, lambda: [self.cycle_sub, self.state_sub])  # the plant starts once matched
         self.quiet = quiet
         self.shown = 0.0
@@ -346,6 +364,10 @@ class Monitor:
     def poll(self) -> None:
         """Take everything queued: the reports, then the samples."""
         self.data.cycles.extend(msg for msg, _ in self.take_queued(self.cycle_sub, None, raw=False))
+        for msg, _ in self.take_queued(self.diagnostics_sub, None, raw=False):
+            for st in msg.status:
+                if st.name == CONTROLLER_STATUS:
+                    self.data.controller = {kv.key: kv.value for kv in st.values}
         for data, info in self.take_queued(self.state_sub, None):
             self._take(data, info)
 

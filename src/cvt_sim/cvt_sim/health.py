@@ -54,6 +54,8 @@ THRESHOLDS: tuple[Rule, ...] = (
     Rule("plant", "new_late_commands", Level.WARN, 0.5, "commands late for their boundary in the last second"),
     Rule("controller", "solve_share_max", Level.ERROR, 1.0, "a solve took longer than its period"),
     Rule("controller", "solve_share_max", Level.WARN, 0.5, "a solve took more than half its period"),
+    Rule("controller", "guard_share", Level.WARN, 0.5,
+         "the solve guard lengthened most of the last second's periods (answers too slow for the shortest)"),
     Rule("recorder", "write_failed", Level.ERROR, 0.5, "the bag could not be written"),
     Rule("recorder", "streams_silent", Level.ERROR, 0.5, "matched plant streams deliver nothing"),
     Rule("recorder", "disk_free_mb", Level.ERROR, 100.0, "less than 100 MB free on the bag's disk", below=True),

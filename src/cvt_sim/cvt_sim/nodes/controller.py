@@ -197,6 +197,7 @@ class ControllerNode(CvtNode):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.refuse_unknown_overrides()
         self.reported_solves = 0
+        self.reported_held = 0  # ctrl.guard_held at the last report
         self.diagnostics = DiagnosticsPublisher(self, self.health)
         s = self.ctrl.settings
         period = (f"adaptive period [{s.adaptive.min_period:g}, {s.adaptive.max_period:g}] s" if s.adapts
@@ -206,15 +207,17 @@ class ControllerNode(CvtNode):
     def health(self) -> Status:
         """The last second's solves against their periods (cvt_sim.health)."""
         new = self.solves - self.reported_solves
-        self.reported_solves = self.solves
+        held = self.ctrl.guard_held - self.reported_held
+        self.reported_solves, self.reported_held = self.solves, self.ctrl.guard_held
         shares = self.solve_shares[-new:] if new else []
         cpu = self.cpu_shares[-new:] if new else []
-        figures = {"solve_share_max": max(shares) if shares else 0.0}
+        figures = {"solve_share_max": max(shares) if shares else 0.0, "guard_share": held / new if new else 0.0}
         # Beside the wall-time shares, the CPU time's: how much of a slow solve waited for a CPU.
         shown = {"strategy": self.ctrl.settings.strategy.value, "horizon": self.ctrl.horizon, "solves_last_second": new,
                  "solve_share_p50": float(np.median(shares)) if shares else 0.0,
                  "solve_cpu_share_max": max(cpu) if cpu else 0.0, "period_s": self.current.period,
-                 "worst_solve_ms": self.ctrl.worst_solve_time * 1e3, "solves": self.solves}
+                 "worst_solve_ms": self.ctrl.worst_solve_time * 1e3, "solves": self.solves,
+                 "guard_held": self.ctrl.guard_held}
         return judge("controller", figures, shown)
 
     def on_set_parameters(self, params: list[Parameter]) -> Any:
