@@ -37,6 +37,8 @@ def test_every_node_reports_its_health_and_the_plant_warns_when_the_watchdog_fir
     assert float(values["cvt_sim: plant"]["publish_rate_hz"]) == 100.0
     assert int(values["cvt_sim: plant"]["samples_last_second"]) > 50
     assert values["cvt_sim: controller"]["strategy"] == "threshold"
+    # Its fixed period (threshold under period_mode auto) leaves the solve guard nothing to lengthen.
+    assert (values["cvt_sim: controller"]["guard_held"], values["cvt_sim: controller"]["guard_share"]) == ("0", "0")
     assert 0.0 < float(values["cvt_sim: controller"]["solve_share_max"]) < 0.5
     # The same solves' CPU time alone: no more than their wall time (to the clocks' resolution).
     cpu = float(values["cvt_sim: controller"]["solve_cpu_share_max"])

@@ -362,7 +362,7 @@ class Monitor:
         self.shown = 0.0
 
     def poll(self) -> None:
-        """Take everything queued: the reports, then the samples."""
+        """Take everything queued: the reports, the controller's last status, then the samples."""
         self.data.cycles.extend(msg for msg, _ in self.take_queued(self.cycle_sub, None, raw=False))
         for msg, _ in self.take_queued(self.diagnostics_sub, None, raw=False):
             for st in msg.status:
