@@ -30,7 +30,10 @@ def test_every_node_reports_its_health_and_the_plant_warns_when_the_watchdog_fir
 
     def all_ok() -> bool:
         probe.publish_setpoint(600.0)
-        return all(latest(n) is not None and latest(n).level == DiagnosticStatus.OK for n in NAMES)
+        if not all(latest(n) is not None and latest(n).level == DiagnosticStatus.OK for n in NAMES):
+            return False
+        # A controller's status from a second with solves in it (its first may come before the plant's samples).
+        return any(kv.key == "solves_last_second" and int(kv.value) > 0 for kv in latest(NAMES[1]).values)
 
     assert probe.spin_until(all_ok, 30.0), [(s.name, s.level, s.message) for _, s in seen[-6:]]
     values = {n: {kv.key: kv.value for kv in latest(n).values} for n in NAMES}
