@@ -27,6 +27,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from .health import status_name
 from .procs import STOP_BOUND, node_command, start, stop
 
 PHASES = (("launch", 0.0, 0.40, 600.0), ("hold", 0.40, 0.65, 100.0), ("regenerative braking", 0.65, 1.0, -400.0))
@@ -40,7 +41,6 @@ DRIVE_PHASE = "drive cycle"
 TRACKING_SHARE = 0.10  # a phase tracks within 10 % RMS of |setpoint| ...
 RIPPLE_MARGIN = 1.5    # ... or within 1.5 times the ripple floor where that is higher (see ripple_floor)
 POLL_INTERVAL = 0.01   # the monitor takes what its readers hold this often [s]
-CONTROLLER_STATUS = "cvt_sim: controller"  # its status on /diagnostics
 # A real-time phase that misses its bound is put down to the controller's speed where the solve
 # guard lengthened at least this share of the periods (the periods then run long, the ripple too).
 GUARD_NOTE = 0.25
@@ -366,7 +366,7 @@ class Monitor:
         self.data.cycles.extend(msg for msg, _ in self.take_queued(self.cycle_sub, None, raw=False))
         for msg, _ in self.take_queued(self.diagnostics_sub, None, raw=False):
             for st in msg.status:
-                if st.name == CONTROLLER_STATUS:
+                if st.name == status_name("controller"):
                     self.data.controller = {kv.key: kv.value for kv in st.values}
         for data, info in self.take_queued(self.state_sub, None):
             self._take(data, info)

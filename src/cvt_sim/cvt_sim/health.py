@@ -85,7 +85,12 @@ def judge(node: str, figures: Mapping[str, float], shown: Mapping[str, object]) 
                 why.append(rule.text)
     message = "; ".join(why) if why else "ok"
     values = {k: _text(v) for k, v in {**figures, **shown}.items()}
-    return Status(f"cvt_sim: {node}", level, message, values)
+    return Status(status_name(node), level, message, values)
+
+
+def status_name(node: str) -> str:
+    """The DiagnosticStatus name of ``node``'s health."""
+    return f"cvt_sim: {node}"
 
 
 def _text(v: object) -> str:
@@ -112,4 +117,4 @@ class Deltas:
         return total - before
 
 
-__all__ = ["THRESHOLDS", "Deltas", "Level", "Rule", "Status", "judge"]
+__all__ = ["THRESHOLDS", "Deltas", "Level", "Rule", "Status", "judge", "status_name"]

@@ -52,7 +52,7 @@ from std_msgs.msg import Float64
 from cvt_sim_interfaces.msg import PlantState, TorquePreview
 from cvt_sim_interfaces.msg import PwmCommand as PwmCommandMsg
 
-from ..health import Status, judge
+from ..health import Deltas, Status, judge
 from ..model import Plant, PwmCommand
 from ..model.params import FIELDS, FieldSpec
 from ..model.predictive import PREDICTIVE_FIELDS
@@ -196,8 +196,7 @@ class ControllerNode(CvtNode):
             self.create_timer(0.05, self.check_wait, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.refuse_unknown_overrides()
-        self.reported_solves = 0
-        self.reported_held = 0  # ctrl.guard_held at the last report
+        self.deltas = Deltas(default=0.0)  # the first report counts from the start
         self.diagnostics = DiagnosticsPublisher(self, self.health)
         s = self.ctrl.settings
         period = (f"adaptive period [{s.adaptive.min_period:g}, {s.adaptive.max_period:g}] s" if s.adapts
@@ -206,9 +205,8 @@ class ControllerNode(CvtNode):
 
     def health(self) -> Status:
         """The last second's solves against their periods (cvt_sim.health)."""
-        new = self.solves - self.reported_solves
-        held = self.ctrl.guard_held - self.reported_held
-        self.reported_solves, self.reported_held = self.solves, self.ctrl.guard_held
+        new = int(self.deltas.new("solves", self.solves))
+        held = self.deltas.new("guard_held", self.ctrl.guard_held)
         shares = self.solve_shares[-new:] if new else []
         cpu = self.cpu_shares[-new:] if new else []
         figures = {"solve_share_max": max(shares) if shares else 0.0, "guard_share": held / new if new else 0.0}
