@@ -93,7 +93,7 @@ class RealtimeClock:
         self.just_published = threading.Event()  # set by each sample published: the planner's cue
         self.plan_times: deque[float] = deque(maxlen=PLAN_TIMES_KEPT)  # the last plans' wall times [s]
         self.plans_made = 0              # plans computed, kept or not
-        self.publish_failures = 0        # messages a writer refused (a reader too far behind)
+        self.refused: dict[str, int] = {}  # per topic, messages a writer refused (a reader too far behind)
         self.busy = (0.0, 0.0)           # the publishing thread's (CPU, wall) time while it ran [s]
         self.reading = (True, True, True, True)  # which sample streams have readers (Streams.read), once a period
         # The period whose first sample went out on /cvt/period_state: by index, since a change in
@@ -161,9 +161,11 @@ class RealtimeClock:
 
     def summary(self) -> None:
         log = self.node.get_logger()
+        refused = "".join(f", {t} {n}" for t, n in sorted(self.refused.items()))
         log.info(f"published {self.published_samples} samples and {self.published_cycles} period reports "
-                 f"({self.plan_waits} deadlines reached before their period was planned, {self.publish_failures} "
-                 f"messages refused by a writer); {self.plans_made} periods planned")
+                 f"({self.plan_waits} deadlines reached before their period was planned, "
+                 f"{sum(self.refused.values())} messages refused by a writer{refused}); "
+                 f"{self.plans_made} periods planned")
         log.info(f"timing: {self.lateness.summary()}; {self.node.counters.overruns} overruns")
         cpu, wall = self.busy
         if wall > 0:
@@ -387,9 +389,10 @@ class RealtimeClock:
         try:
             pub.publish(data)
         except RuntimeError as exc:  # rclpy's RCLError: 'cannot publish data'
-            self.publish_failures += 1
-            self.node.log.warn(f"publish:{pub.topic_name}", f"{pub.topic_name}: a message could not be published "
-                               f"({exc}): a reliable reader is too far behind ({self.publish_failures} so far)")
+            topic = pub.topic_name
+            self.refused[topic] = n = self.refused.get(topic, 0) + 1
+            self.node.log.warn(f"publish:{topic}", f"{topic}: a message could not be published "
+                               f"({exc}): a reliable reader is too far behind ({n} so far on this topic)")
 
     def _judge(self, v: Verdict) -> None:
         node = self.node
