@@ -30,6 +30,11 @@ def offered_qos(offered: list[dict[str, Any]]) -> QoSProfile:
                     else DurabilityPolicy.VOLATILE))
 
 
+# The longest stop waits for readers to acknowledge the last messages [s] (one that never
+# answers, such as a killed one, costs all of it).
+ACK_WAIT = 4.0
+
+
 class ReplayNode(CvtNode):
     def __init__(self, opts: argparse.Namespace) -> None:
         super().__init__("replay")
@@ -110,5 +115,16 @@ class ReplayNode(CvtNode):
             self.count += 1
 
     def stop(self) -> None:
+        """Playing stopped, then what was played acknowledged by every reliable reader
+        (at most ACK_WAIT): a reader behind at the end still gets the last messages."""
+        from rclpy.duration import Duration
+
         self.running = False
         self.thread.join(timeout=2.0)
+        end = time.monotonic() + ACK_WAIT
+        for topic, pub in self.pubs.items():
+            left = Duration(nanoseconds=max(int((end - time.monotonic()) * 1e9), 0))
+            if not pub.wait_for_all_acked(left):
+                self.get_logger().warning(f"{topic}: not every reader acknowledged the last messages within "
+                                          f"{ACK_WAIT:g} s")
+                return
