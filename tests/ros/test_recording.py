@@ -31,6 +31,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
+from cvt_sim.nodes.base import take_queued  # noqa: E402
 from cvt_sim.nodes.qos import STREAM_QOS  # noqa: E402
 from cvt_sim.wire.convert import stamp_ns  # noqa: E402
 from cvt_sim_interfaces.msg import PlantState  # noqa: E402
@@ -41,10 +42,29 @@ STATE_FIELDS = ("mode", "period_index", "time_in_period", "flywheel_angle", "spr
                 "energy_residual", "watchdog_trips")
 
 
+# What the plant logs when this machine cannot hold its sample rate (the whole suite on
+# one core of a slow machine, say). Then no recorder can be owed every message: the
+# writers' history (1 s) moves on past a starved reader. What holds on any machine is
+# the accounting: each message published is in the bag or counted lost, and the recorder
+# says so (exit 3). Zero loss at 1 kHz is bench_recorder's target, measured apart; here
+# it is asserted whenever the plant held its rate.
+OVERLOAD = "overload: this machine cannot hold"
+STREAMS = ("/cvt/state", "/cvt/joint_states", "/cvt/spring_torque", "/cvt/cycle")
+
+
 def published(log: str) -> tuple[int, int]:
     m = re.search(r"published (\d+) samples and (\d+) period reports", log)
     assert m, log[-2000:]
     return int(m.group(1)), int(m.group(2))
+
+
+def refused(log: str) -> dict[str, int]:
+    """Per topic, the messages the plant's writers refused (never sent, so no recorder's loss)."""
+    m = re.search(r"(\d+) messages refused by a writer((?:, \S+ \d+)*)\)", log)
+    assert m, log[-2000:]
+    per_topic = {t: int(n) for t, n in re.findall(r", (\S+) (\d+)", m.group(2))}
+    assert sum(per_topic.values()) == int(m.group(1)), m.group(0)
+    return per_topic
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -87,9 +107,17 @@ def run60(ros: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[
         os.killpg(recorder.pid, signal.SIGINT)
         rec_code = recorder.wait(timeout=30)
         codes = n.close()
+        from cvt_sim.bag.reader import bag_custom_data
+
+        custom = bag_custom_data(tmp / "run60")
         data = {"bag": tmp / "run60", "states": list(probe.states), "cycles": list(probe.cycles),
                 "published": published(n.log("plant")), "recorder_code": rec_code,
-                "recorder_log": n.log("recorder"), "codes": codes, "tmp": tmp}
+                "recorder_log": n.log("recorder"), "codes": codes, "tmp": tmp,
+                "overloaded": OVERLOAD in n.log("plant"),
+                "lost": {t: int(custom.get(f"lost_messages.{t}", 0)) for t in STREAMS},
+                "lost_total": int(custom.get("lost_messages", -1)),
+                "lost_anywhere": sum(int(v) for k, v in custom.items() if k.startswith("lost_messages.")),
+                "refused": refused(n.log("plant"))}
     finally:
         n.close()
         # Gone before the module's other tests: a reader of /cvt/state left standing is
@@ -100,7 +128,14 @@ def run60(ros: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[
 
 
 def test_sigint_leaves_a_complete_bag(run60: dict[str, Any]) -> None:
-    assert run60["recorder_code"] == 0, run60["recorder_log"][-2000:]
+    lost = run60["lost_total"]
+    assert lost == run60["lost_anywhere"], run60["lost"]  # the metadata's total is its topics'
+    if not run60["overloaded"]:
+        assert lost == 0 and not run60["refused"], \
+            f"the plant held its rate, the recorder lost {run60['lost']}, writers refused {run60['refused']}"
+    # Complete (0), or messages lost, counted and said (3).
+    assert run60["recorder_code"] == (3 if lost else 0), run60["recorder_log"][-2000:]
+    assert (f"{lost} messages lost" in run60["recorder_log"]) == bool(lost), run60["recorder_log"][-2000:]
     assert all(c == 0 for c in run60["codes"].values()), run60["codes"]
     bag = run60["bag"]
     assert (bag / "metadata.yaml").is_file() and (bag / "run60_0.mcap").is_file()
@@ -125,10 +160,12 @@ def test_counts_recorded_equal_counts_published(run60: dict[str, Any]) -> None:
     samples, reports = run60["published"]
     assert samples >= SECONDS * 1000
     counts = bag_counts(run60["bag"])
-    assert counts["/cvt/state"] == samples, (counts, samples)
-    assert counts["/cvt/joint_states"] == samples
-    assert counts["/cvt/spring_torque"] == samples
-    assert counts["/cvt/cycle"] == reports, (counts, reports)
+    lost, refused = run60["lost"], run60["refused"]
+    # Every message published is in the bag, counted lost by the recorder or refused by the
+    # plant's writer (none of either unless the plant overloaded).
+    for topic in STREAMS[:3]:
+        assert counts[topic] + lost[topic] + refused.get(topic, 0) == samples, (topic, counts, lost, refused)
+    assert counts["/cvt/cycle"] + lost["/cvt/cycle"] + refused.get("/cvt/cycle", 0) == reports, (counts, lost)
 
 
 def test_rosbags_reads_every_message_as_published(run60: dict[str, Any]) -> None:
@@ -143,17 +180,23 @@ def test_rosbags_reads_every_message_as_published(run60: dict[str, Any]) -> None
         for conn, _, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, conn.msgtype)
             (recorded if conn.topic == "/cvt/state" else joint)[stamp_ns(m)] = m
-    # The independent reader finds every sample the plant published ...
-    assert len(recorded) == len(joint) == run60["published"][0]
+    # The independent reader finds every sample the plant published (less those counted lost) ...
+    samples, lost, refused = run60["published"][0], run60["lost"], run60["refused"]
+    for topic, got in (("/cvt/state", recorded), ("/cvt/joint_states", joint)):
+        assert len(got) == samples - lost[topic] - refused.get(topic, 0), topic
     # ... and each one this probe received, field for field. The probe is test code in
     # Python: on a loaded core it can fall more than the writer's history (1 s) behind
     # and miss some, so what it must have is a tenth of the run, not all of it.
     common = set(received) & set(recorded)
-    assert len(common) >= 0.99 * len(received) and len(common) >= SECONDS * 1000 * 0.1
+    not_in_bag = len(received) - len(common)  # received here, counted missing from the bag
+    assert not_in_bag <= lost["/cvt/state"] + refused.get("/cvt/state", 0) + 0.01 * len(received)
+    assert len(common) >= SECONDS * 1000 * 0.1
     for k in common:
         a, b = received[k], recorded[k]
         assert all(getattr(a, f) == getattr(b, f) for f in STATE_FIELDS), k
-        j = joint[k]
+        j = joint.get(k)
+        if j is None:
+            continue  # a joint state counted lost
         assert list(j.name) == ["flywheel", "spring_input", "output"]
         assert list(j.position) == [b.flywheel_angle, b.spring_input_angle, b.output_angle]
         assert list(j.velocity) == [b.flywheel_speed, b.spring_input_speed, b.output_speed]
@@ -171,20 +214,29 @@ def test_analyze_reports_the_run(run60: dict[str, Any], tmp_path: Path) -> None:
     assert 1 <= len(held) <= 1 + trips and sum(p["periods"] for p in held) >= 1100, rep["phases"]
     hold_phase = max(held, key=lambda p: p["periods"])
     assert abs(hold_phase["mean_torque_error"]) < 0.05 * 600.0
-    assert rep["timing"]["samples_missing"] == 0 and rep["timing"]["stamp_step_max_s"] == pytest.approx(1e-3)
+    # On the 1 ms grid, with a gap where the recorder counted a loss, and nowhere else.
+    lost = run60["lost"]["/cvt/state"] + run60["refused"].get("/cvt/state", 0)
+    assert rep["timing"]["samples_missing"] == lost and rep["timing"]["stamp_step_min_s"] == pytest.approx(1e-3)
+    assert lost or rep["timing"]["stamp_step_max_s"] == pytest.approx(1e-3)
     assert abs(rep["energy_balance"]["relative_residual"]) < 1e-9
-    assert rep["message_counts"]["/cvt/state"] == run60["published"][0]
+    assert rep["message_counts"]["/cvt/state"] == run60["published"][0] - lost
     for name in ("torque.png", "speeds.png", "energies.png", "period_error.png", "samples.csv"):
         assert (tmp_path / "an" / name).stat().st_size > 1000
 
 
 def test_replay_reproduces_sequence_and_timing(run60: dict[str, Any], nodes: Nodes, ros: None) -> None:
     node = Node("probe_replay")
-    got: list[tuple[float, int]] = []
+    raw: list[tuple[float, bytes]] = []
     # When each message was published (its DDS source timestamp, the replay's system
     # clock, as the recorder's log times are): this probe's own wake-ups do not count.
-    node.create_subscription(PlantState, "/replayed/state",
-                             lambda m, info: got.append((info["source_timestamp"] / 1e9, stamp_ns(m))), STREAM_QOS)
+    # Everything queued is taken at each wake-up, raw: one executor round per message
+    # fell more than the writer's history behind on a loaded core and missed some.
+
+    def on_state(data: bytes, info: Any) -> None:
+        raw.append((info["source_timestamp"] / 1e9, data))
+        raw.extend((i["source_timestamp"] / 1e9, d) for d, i in take_queued(sub, None))
+
+    sub = node.create_subscription(PlantState, "/replayed/state", on_state, STREAM_QOS, raw=True)
     try:
         nodes.start("replay", argv=(str(run60["bag"]), "--topics", "/cvt/state", "--remap",
                                     "/cvt/state:=/replayed/state", "--duration", "5", "--wait-for-subscribers", "1"))
@@ -196,6 +248,7 @@ def test_replay_reproduces_sequence_and_timing(run60: dict[str, Any], nodes: Nod
         assert nodes.procs["replay"].wait(timeout=10) == 0, nodes.log("replay")
     finally:
         node.destroy_node()
+    got = [(t, stamp_ns(deserialize_message(d, PlantState))) for t, d in raw]
     from cvt_sim.bag import raw_messages
 
     rec = [(m.log_time, m) for m in raw_messages(run60["bag"], {"/cvt/state"})]
@@ -223,9 +276,13 @@ def test_replay_reproduces_sequence_and_timing(run60: dict[str, Any], nodes: Nod
 def test_resimulating_the_realtime_recording(run60: dict[str, Any]) -> None:
     r = subprocess.run([exe("replay"), str(run60["bag"]), "--resimulate", "--json"], capture_output=True,
                        text=True, timeout=300)
+    if run60["lost"]["/cvt/cycle"] or run60["refused"].get("/cvt/cycle"):  # a period's command unknown: refused
+        assert r.returncode == 2 and "period reports missing" in r.stderr, r.stderr
+        return
     assert r.returncode == 0, r.stderr
     c = json.loads(r.stdout)
-    assert c["clock_mode"] == "realtime" and c["samples"] >= SECONDS * 1000
+    missing = run60["lost"]["/cvt/state"] + run60["refused"].get("/cvt/state", 0)
+    assert c["clock_mode"] == "realtime" and c["samples"] >= SECONDS * 1000 - missing
     # Commands act at period boundaries and the reports say which one did: the
     # run is reproduced exactly, whatever the wall-clock timing was.
     assert c["identical"], c["max_abs_deviation"]
