@@ -13,6 +13,9 @@ if [ ! -x "$_cvt_venv/bin/python" ] || [ ! -f "$_cvt_install/setup.bash" ]; then
     return 1 2>/dev/null || exit 1
 fi
 
+_cvt_forget_other_installs
+export CVT_SIM_PREFIXES="$_cvt_venv:$_cvt_install"
+
 # shellcheck disable=SC1091
 VIRTUAL_ENV_DISABLE_PROMPT=1 source "$_cvt_venv/bin/activate"
 if [ -z "${ROS_DISTRO:-}" ]; then
@@ -25,10 +28,12 @@ _cvt_had_u=0; case $- in *u*) _cvt_had_u=1; set +u;; esac
 # shellcheck disable=SC1091
 source "$_cvt_install/setup.bash"
 [ "$_cvt_had_u" = 1 ] && set -u
+_cvt_forget_other_installs  # an underlay that colcon recorded when it built this one over another
 # colcon does not chain the venv (it has no local_setup), so add it back.
 case ":$AMENT_PREFIX_PATH:" in *":$_cvt_venv:"*) ;; *) export AMENT_PREFIX_PATH="$AMENT_PREFIX_PATH:$_cvt_venv";; esac
 export PATH="$_cvt_install/cvt_sim/lib/cvt_sim:$PATH"
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 export CVT_SIM_ROOT="$_cvt_root"
 export CVT_SIM_DISTRO="$_cvt_distro"
+unset -f _cvt_forget_other_installs _cvt_under
 unset _cvt_root _cvt_venv _cvt_had_u _cvt_distro _cvt_suffix _cvt_install _cvt_build _cvt_ros_reqs _cvt_constraints

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -50,3 +51,33 @@ def test_an_unknown_distribution_is_refused_naming_the_allowed_ones() -> None:
                        timeout=60, env={**os.environ, "PYTHON": sys.executable})
     assert r.returncode == 2
     assert "foxy" in r.stderr and "kilted, jazzy" in r.stderr
+
+
+def test_env_sh_takes_out_another_installs_paths(tmp_path: Path) -> None:
+    """Sourced over another checkout's set-up (or this one's other distribution), env.sh
+    leaves none of its paths behind: mixed, one's libraries load into the other's rclpy."""
+    other = tmp_path / "other"
+    venv, install = other / ".venv", other / "ros2_ws" / "install"
+    suffix = "-jazzy" if os.environ.get("CVT_SIM_DISTRO", "kilted") == "kilted" else ""
+    sibling = ROOT / "ros2_ws" / f"install{suffix}" / "cvt_sim_interfaces" / "lib"  # this checkout, other distro
+    base = os.environ.copy()
+    for var in ("PYTHONPATH", "LD_LIBRARY_PATH", "AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH", "COLCON_PREFIX_PATH"):
+        base.pop(var, None)
+    env = {**base, "CVT_SIM_PREFIXES": f"{venv}:{install}", "VIRTUAL_ENV": str(venv),
+           "PATH": f"{venv}/bin:{install}/cvt_sim/lib/cvt_sim:/usr/local/bin:/usr/bin:/bin",
+           "PYTHONPATH": f"{install}/cvt_sim_interfaces/lib/python3.11/site-packages:/kept/one",
+           "LD_LIBRARY_PATH": f"{install}/cvt_sim_interfaces/lib:{sibling}",
+           "AMENT_PREFIX_PATH": f"{install}/cvt_sim_interfaces:{venv}"}
+    script = (f"source {SCRIPTS / 'env.sh'} && python -c 'import json, os, cvt_sim_interfaces; "
+              "print(json.dumps({**dict(os.environ), \"imported\": cvt_sim_interfaces.__file__}))'")
+    r = subprocess.run(["bash", "-c", script], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 0, r.stderr
+    assert f"this shell had {install} set up" in r.stderr
+    got = json.loads(r.stdout.splitlines()[-1])
+    for var in ("PATH", "PYTHONPATH", "LD_LIBRARY_PATH", "AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH"):
+        entries = got.get(var, "").split(":")
+        gone = (str(other), str(sibling.parents[1]))
+        assert not [e for e in entries if e in gone or e.startswith(tuple(g + "/" for g in gone))], (var, entries)
+    assert "/kept/one" in got["PYTHONPATH"].split(":")  # what is not an install of ours stays
+    assert Path(got["imported"]).resolve().is_relative_to(ROOT / "ros2_ws")
+    assert got["CVT_SIM_PREFIXES"].endswith(str(Path(got["imported"]).parents[5]))
