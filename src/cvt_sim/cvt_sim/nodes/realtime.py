@@ -52,12 +52,6 @@ LEAD = 0.05
 PLAN_LEAD = 0.002
 PLAN_LEAD_FACTOR = 2.0
 PLAN_TIMES_KEPT = 21
-# The planner and the executor's thread share the publisher's GIL, so they run SCHED_FIFO
-# just under it: one of them preempted by an ordinary process while holding the GIL kept
-# the publisher waiting (on one core beside a CPU hog, 14 000-18 000 overruns
-# against 350-1 800 so, in 30 s runs of the demo).
-PLANNER_BELOW = 1
-EXECUTOR_BELOW = 2
 
 
 @dataclass
@@ -79,7 +73,6 @@ class RealtimeClock:
         self.cond = node.cond
         self.policy = OverloadPolicy(node.settings["overload_policy"])
         self.priority = int(node.settings["thread_priority"])
-        self.helpers: dict[int, int] = {}  # native thread id -> steps under thread_priority (planner, executor)
         self.spin_s = float(node.settings["spin_before_deadline_s"])
         self.plans: list[Plan] = []
         self.base: Plant = node.plant    # where the next plan starts when there is none (the last one's end)
@@ -113,10 +106,8 @@ class RealtimeClock:
 
     # -- the node's side (node.cond held) -------------------------------------------
     def start(self) -> None:
-        """The threads started, from the executor's thread, which runs just under them from now on."""
         self.publisher.start()
         self.planner.start()
-        self._fifo(EXECUTOR_BELOW)
 
     def join(self, timeout: float) -> None:
         for t in (self.publisher, self.planner):
@@ -203,7 +194,6 @@ class RealtimeClock:
     # -- the planner ------------------------------------------------------------------
     def _plan_loop(self) -> None:
         node = self.node
-        self._fifo(PLANNER_BELOW)
         while node.running:
             with self.cond:
                 while node.running and (wait := self._plan_wait()) is not None:
@@ -412,12 +402,10 @@ class RealtimeClock:
         if not v.overloaded:
             if c.overloaded and v.lag < self.monitor.interval:
                 c.overloaded = False
-                self._helpers_realtime(True)
                 log.info(f"overload over: holding {rate:g} Hz again")
             return
         if not c.overloaded:
             c.overloaded = True
-            self._helpers_realtime(False)
             log.error(f"overload: this machine cannot hold {rate:g} Hz samples: {v.late_share:.0%} of the last "
                       f"{v.samples} published a whole interval late, {v.lag * 1e3:.0f} ms behind the wall clock; "
                       f"{v.cost_per_sample * 1e6:.0f} us of CPU per sample; it held {v.held_rate:.0f} samples/s "
@@ -450,45 +438,18 @@ class RealtimeClock:
 
     def _raise_priority(self) -> None:
         """SCHED_FIFO for the publishing thread; a warning, not an error, where it is not permitted."""
-        if not self._fifo(0):
-            if self.priority:
-                self.node.get_logger().warning(
-                    f"thread_priority {self.priority}: SCHED_FIFO refused; running with ordinary scheduling "
-                    "(grant CAP_SYS_NICE or an rtprio limit for tighter timing)")
+        if self.priority == 0 or not hasattr(os, "sched_setscheduler"):
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+        except OSError as exc:
+            self.node.get_logger().warning(
+                f"thread_priority {self.priority}: SCHED_FIFO refused ({exc.strerror}); running with ordinary "
+                "scheduling (grant CAP_SYS_NICE or an rtprio limit for tighter timing)")
             return
         # The GIL is shared with the planner and the executor: hand it over sooner than the 5 ms default.
         sys.setswitchinterval(5e-5)
-        self.node.get_logger().info(
-            f"SCHED_FIFO: publishing thread {self.priority}, planner {self._below(PLANNER_BELOW)}, "
-            f"executor {self._below(EXECUTOR_BELOW)}")
-
-    def _below(self, steps: int) -> int:
-        return max(self.priority - steps, 1)
-
-    def _fifo(self, below: int) -> bool:
-        """The calling thread SCHED_FIFO at ``below`` steps under ``thread_priority``; False where not permitted."""
-        if self.priority == 0 or not hasattr(os, "sched_setscheduler"):
-            return False
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._below(below)))
-        except OSError:
-            return False
-        if below:
-            self.helpers[threading.get_native_id()] = below
-        return True
-
-    def _helpers_realtime(self, on: bool) -> None:
-        """Planner and executor back to ordinary scheduling while overloaded (``on`` False), and
-        under the publisher again after: all three busy at SCHED_FIFO would take the core from
-        everything else, this process's own signal handling (in the executor's thread) included."""
-        for tid, below in list(self.helpers.items()):
-            try:
-                if on:
-                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self._below(below)))
-                else:
-                    os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-            except OSError:
-                pass  # the thread has ended
+        self.node.get_logger().info(f"publishing thread: SCHED_FIFO priority {self.priority}")
 
     def _guarded(self, loop: Callable[[], None]) -> None:
         run_guarded(self.node, self.cond, loop)
