@@ -110,14 +110,15 @@ def run60(ros: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[
         from cvt_sim.bag.reader import bag_custom_data
 
         custom = bag_custom_data(tmp / "run60")
+        plant_log = n.log("plant")
         data = {"bag": tmp / "run60", "states": list(probe.states), "cycles": list(probe.cycles),
-                "published": published(n.log("plant")), "recorder_code": rec_code,
+                "published": published(plant_log), "recorder_code": rec_code,
                 "recorder_log": n.log("recorder"), "codes": codes, "tmp": tmp,
-                "overloaded": OVERLOAD in n.log("plant"),
+                "overloaded": OVERLOAD in plant_log,
                 "lost": {t: int(custom.get(f"lost_messages.{t}", 0)) for t in STREAMS},
                 "lost_total": int(custom.get("lost_messages", -1)),
                 "lost_anywhere": sum(int(v) for k, v in custom.items() if k.startswith("lost_messages.")),
-                "refused": refused(n.log("plant"))}
+                "refused": refused(plant_log)}
     finally:
         n.close()
         # Gone before the module's other tests: a reader of /cvt/state left standing is

@@ -146,6 +146,16 @@ def take_queued(sub: Any, limit: int | None = 500, *, raw: bool = True) -> Itera
             yield got
 
 
+def unacknowledged(pubs: Iterable[Any], timeout: float) -> list[str]:
+    """The topics of ``pubs`` some reliable reader has not acknowledged everything on, after
+    waiting for them all at most ``timeout`` [s] together (a node's last messages at stop)."""
+    from rclpy.duration import Duration
+
+    end = time.monotonic() + timeout
+    return [pub.topic_name for pub in pubs
+            if not pub.wait_for_all_acked(Duration(nanoseconds=max(int((end - time.monotonic()) * 1e9), 0)))]
+
+
 def checked_changes(table: Iterable[FieldSpec], params: list[Parameter[Any]]) -> dict[str, Any]:
     """The changed values of ``table``'s rows among ``params``, checked; a bad one raises its Refusal."""
     rows = {spec.name: spec for spec in table}

@@ -65,7 +65,7 @@ from ..model.refusal import Refusal, RefusalKind
 from ..simtime import SIM_STATE_CODES, SimControl
 from ..timing import OverloadPolicy
 from ..wire.convert import EncodedPeriod, Wire, command_from_msg, stamp_ns
-from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, run_node
+from .base import CvtNode, RateLimitedLog, accepted, checked_changes, refused, run_node, unacknowledged
 from .diagnostics import DiagnosticsPublisher
 from .qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_STREAM_QOS, QUIET_PUB, REALTIME_CONTROL_QOS, STREAM_QOS
 from .ready import waiting_for
@@ -578,13 +578,7 @@ class PlantNode(CvtNode, LifecycleNode):
         latched sample (it arrived before the reader knew the writer) and gets it only on
         resend; a short run must not end before that, or the bag cannot be resimulated.
         """
-        from rclpy.duration import Duration
-
-        end = time.monotonic() + timeout
-        ok = True
-        for pub in self.streams.all():
-            ok &= pub.wait_for_all_acked(Duration(nanoseconds=max(int((end - time.monotonic()) * 1e9), 0)))
-        return ok
+        return not unacknowledged(self.streams.all(), timeout)
 
     def live(self) -> tuple[Any, ...]:
         """PlantState's live fields now (node.cond held)."""

@@ -14,7 +14,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 
 from ..bag.reader import BagError, bag_topics, raw_messages
-from .base import CvtNode, ros_time
+from .base import CvtNode, ros_time, unacknowledged
 from .qos import STREAM_QOS
 from .topics import get_message
 
@@ -117,14 +117,9 @@ class ReplayNode(CvtNode):
     def stop(self) -> None:
         """Playing stopped, then what was played acknowledged by every reliable reader
         (at most ACK_WAIT): a reader behind at the end still gets the last messages."""
-        from rclpy.duration import Duration
-
         self.running = False
         self.thread.join(timeout=2.0)
-        end = time.monotonic() + ACK_WAIT
-        for topic, pub in self.pubs.items():
-            left = Duration(nanoseconds=max(int((end - time.monotonic()) * 1e9), 0))
-            if not pub.wait_for_all_acked(left):
-                self.get_logger().warning(f"{topic}: not every reader acknowledged the last messages within "
-                                          f"{ACK_WAIT:g} s")
-                return
+        late = unacknowledged(self.pubs.values(), ACK_WAIT)
+        if late:
+            self.get_logger().warning(f"{', '.join(late)}: not every reader acknowledged the last messages "
+                                      f"within {ACK_WAIT:g} s")
