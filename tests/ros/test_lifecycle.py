@@ -35,6 +35,9 @@ class Manager:
         return bool(r.success)
 
 
+TIMEOUT_PERIODS = 5
+
+
 def _quiet(probe: Probe, seconds: float = 1.0) -> bool:
     """No sample and no period report arrives for ``seconds`` of wall time."""
     n = len(probe.states) + len(probe.cycles)
@@ -52,7 +55,11 @@ def test_real_time_configure_activate_deactivate_cleanup_shutdown(nodes: Nodes, 
     over_udp(monkeypatch)  # as the other service tests: see test_sim_control.py
     nodes.start("controller")
     assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)
-    nodes.start("plant", "-p", "autostart:=false", "-p", "publish_rate_hz:=100.0")
+    # The watchdog at 5 periods (250 ms): half the inactive phase below, so a reactivation that
+    # counted the inactive time would trip at once, and a controller some periods late (a loaded
+    # machine, or a command path still being matched over UDP) does not.
+    nodes.start("plant", "-p", "autostart:=false", "-p", "publish_rate_hz:=100.0",
+                "-p", f"command_timeout_periods:={TIMEOUT_PERIODS}")
     m = Manager(probe)
     assert m.state() == "unconfigured"
     assert probe.node.count_publishers("/cvt/state") == 0, "an unconfigured plant has no publishers"
@@ -75,7 +82,8 @@ def test_real_time_configure_activate_deactivate_cleanup_shutdown(nodes: Nodes, 
     assert m.set(Transition.TRANSITION_DEACTIVATE)
     assert m.state() == "inactive"
     mark = len(probe.cycles)
-    assert probe.spin_until(lambda: len(probe.cycles) >= mark + 10, 20.0), "inactive real time keeps publishing"
+    assert probe.spin_until(lambda: len(probe.cycles) >= mark + 2 * TIMEOUT_PERIODS, 20.0), \
+        "inactive real time keeps publishing"
     released = probe.cycles[mark + 2:]
     assert released and all(c.actuator == PwmCommand.ACTUATOR_NONE for c in released), \
         [(c.actuator, c.on_time) for c in released]
@@ -87,10 +95,14 @@ def test_real_time_configure_activate_deactivate_cleanup_shutdown(nodes: Nodes, 
     rec = Wire().state_record(probe.last_raw_state)
     assert rec is not None and int(rec["lifecycle_state"]) == State.PRIMARY_STATE_INACTIVE
 
+    # Only this activation's trips: the first one's first command can be late on a slow machine
+    # (a trip there is the watchdog doing its job, not a lifecycle fault).
+    trips = probe.states[-1].watchdog_trips
     assert m.set(Transition.TRANSITION_ACTIVATE)
     mark = len(probe.cycles)
     assert probe.spin_until(lambda: _clutch_periods(probe.cycles[mark:]) >= 5, 30.0), "active again: commands taken"
-    assert probe.states[-1].watchdog_trips == 0
+    assert probe.states[-1].watchdog_trips == trips, \
+        "the inactive time counted towards the watchdog\n" + nodes.log("plant")[-3000:]
     assert probe.states[-1].lifecycle_state == State.PRIMARY_STATE_ACTIVE
 
     # Cleanup: stopped and unmade; a second configure starts a fresh plant at period 0.
@@ -105,6 +117,39 @@ def test_real_time_configure_activate_deactivate_cleanup_shutdown(nodes: Nodes, 
     assert m.set(Transition.TRANSITION_ACTIVE_SHUTDOWN)
     assert nodes.procs["plant"].wait(timeout=20.0) == 0, nodes.log("plant")[-2000:]
     assert "[ERROR]" not in nodes.log("plant") and "Traceback" not in nodes.log("plant")
+
+
+def _trip_after_activation(probe: Probe, trips: int) -> int:
+    """Periods from the first active sample to the first sample with ``trips`` watchdog trips."""
+    assert probe.spin_until(lambda: bool(probe.states) and probe.states[-1].watchdog_trips >= trips, 30.0), \
+        f"no watchdog trip {trips} with no controller"
+    states = sorted(probe.states, key=lambda s: (s.header.stamp.sec, s.header.stamp.nanosec))
+    active = next(s.period_index for s in states if s.lifecycle_state == State.PRIMARY_STATE_ACTIVE)
+    tripped = next(s.period_index for s in states if s.watchdog_trips >= trips)
+    return int(tripped - active)
+
+
+def test_each_activation_arms_the_watchdog_afresh(nodes: Nodes, probe: Probe,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    # No controller: the watchdog trips, and only from command_timeout_periods after each
+    # activation. Counted in simulated periods, so it holds on any machine.
+    over_udp(monkeypatch)
+    nodes.start("plant", "-p", "autostart:=false", "-p", "publish_rate_hz:=100.0",
+                "-p", f"command_timeout_periods:={TIMEOUT_PERIODS}")
+    m = Manager(probe)
+    assert m.set(Transition.TRANSITION_CONFIGURE) and m.set(Transition.TRANSITION_ACTIVATE)
+    assert _trip_after_activation(probe, 1) >= TIMEOUT_PERIODS
+
+    assert m.set(Transition.TRANSITION_DEACTIVATE)
+    mark = len(probe.cycles)
+    assert probe.spin_until(lambda: len(probe.cycles) >= mark + 2 * TIMEOUT_PERIODS, 20.0)
+    assert probe.states[-1].watchdog_trips == 1, "inactive is not a watchdog trip"
+    probe.states.clear()
+    # Deactivated for twice the watchdog time: counted from before, the trip would come at once.
+    assert m.set(Transition.TRANSITION_ACTIVATE)
+    assert _trip_after_activation(probe, 2) >= TIMEOUT_PERIODS
+    log = nodes.log("plant")
+    assert log.count("watchdog: no command") == 2, log[-3000:]
 
 
 def test_configure_refuses_a_bad_parameter_naming_it_and_stays_unconfigured(nodes: Nodes, probe: Probe,

@@ -132,8 +132,10 @@ class RealtimeClock:
         """A command lost to fault injection: real time runs on with the last one."""
 
     def activated(self) -> None:
-        """Active again (lifecycle): the watchdog counts from now, not from the last command before."""
+        """Active (lifecycle): the watchdog is armed afresh and counts from now, not from the last
+        command before; the switches stay released (deactivation's command) until a command comes."""
         self.last_command_period = self._current_index()
+        self.node.counters.watchdog_active = False
 
     def change(self, apply: Callable[[Plant], None]) -> None:
         """Apply a change to the plant from the last published sample on; plans from there again."""
