@@ -188,12 +188,14 @@ class Probe:
         self.node.destroy_node()
 
 
-def start_lockstep_loop(nodes: Nodes, probe: Probe, setpoint: float = 600.0, readers: int = 2) -> None:
+def start_lockstep_loop(nodes: Nodes, probe: Probe, setpoint: float = 600.0, readers: int = 2,
+                        controller: tuple[str, ...] = ()) -> None:
     """A lockstep plant at 200 Hz samples and its controller on simulated time, with a setpoint
     published once the controller reads it; returns once the plant is started (the services'
     tests wait for its first periods themselves). ``readers``: the state's readers the plant
-    waits for (the controller's and the probe's; more where the probe reads the period state too)."""
-    nodes.start("controller", "-p", "use_sim_time:=true")
+    waits for (the controller's and the probe's; more where the probe reads the period state too);
+    ``controller``: more arguments for the controller."""
+    nodes.start("controller", "-p", "use_sim_time:=true", *controller)
     assert probe.spin_until(lambda: probe.setpoint_pub.get_subscription_count() > 0, 20.0)
     probe.publish_setpoint(setpoint, 0.3)
     nodes.start("plant", "-p", "clock_mode:=lockstep", "-p", "publish_rate_hz:=200.0",

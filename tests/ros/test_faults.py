@@ -275,9 +275,10 @@ def test_setpoint_flood_at_10_khz_does_not_hold_the_loop_back(nodes: Nodes, prob
     probe.spin_until(lambda: False, 0.3)
     after = probe.states[-1]
     during = probe.cycles[since:]
-    # The flooder paces itself at 10 kHz; on one busy core over UDP it managed 6.7 kHz. Either is
-    # a flood: the setpoint node publishes at most 1 kHz (20 Hz by default), the plant here 200 Hz.
-    assert rate > 4000, rate
+    # The flooder paces itself at 10 kHz; on one busy core over UDP it managed 3.1-6.7 kHz, as fast
+    # as that machine lets it. Any of these is a flood: the setpoint node publishes at most 1 kHz
+    # (20 Hz by default), the plant here runs 200 Hz samples and 20 Hz periods.
+    assert rate > 1000, f"{rate:.0f} Hz is no flood: the setpoint node itself may publish at 1 kHz"
     assert len(during) >= 70  # 4 s of 50 ms periods, each one reported
     # Every period on the setpoint, or released by the watchdog: nothing else.
     released = [c for c in during if c.torque_reference != 600.0]

@@ -106,12 +106,17 @@ def _model_hold_error(periods: int, skip: int) -> float:
 
 
 def test_optimal_strategy_beats_the_threshold_rule(nodes: Nodes, probe: Probe) -> None:
-    # The paper's Optimization I solved online each period from the measured state.
-    nodes.start("controller", "-p", "strategy:=optimal")
-    _wait_subscribers(probe)
-    probe.publish_setpoint(600.0, 0.3)
-    nodes.start("plant", "-p", "publish_rate_hz:=200.0")
-    driven = _from_rest(probe, 600.0, 40)
+    # The paper's Optimization I solved online each period from the measured state. In lockstep,
+    # where every command runs on its own boundary: in real time a machine too slow to answer
+    # within the period runs commands a period late (counted in late_commands), and what that
+    # measures is the machine, not the strategy.
+    start_lockstep_loop(nodes, probe, 600.0, controller=("-p", "strategy:=optimal"))
+    assert probe.spin_until(lambda: sum(c.torque_reference == 600.0 for c in probe.cycles) >= 40, 60.0), \
+        nodes.log("plant")[-2000:]
+    cycles = sorted(probe.cycles, key=lambda c: c.period_index)
+    assert [c.period_index for c in cycles] == list(range(len(cycles))), "every period reported, in order"
+    driven = [c for c in cycles if c.torque_reference == 600.0]
+    assert driven[0].period_index <= 1, "the loop closed from the first boundary"
     steady = driven[10:40]
     mean = sum(c.integral_torque for c in steady) / sum(c.period for c in steady)
     # Each period's on-time minimises the predicted error from a measured state the
