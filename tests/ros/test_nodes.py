@@ -129,6 +129,31 @@ def test_optimal_strategy_beats_the_threshold_rule(nodes: Nodes, probe: Probe) -
     assert all(c.actuator == 1 for c in steady)  # the clutch
 
 
+def test_optimal_strategy_in_real_time_holds_the_setpoint_when_its_commands_are_on_time(
+        nodes: Nodes, probe: Probe) -> None:
+    nodes.start("controller", "-p", "strategy:=optimal")
+    _wait_subscribers(probe)
+    probe.publish_setpoint(600.0, 0.3)
+    nodes.start("plant", "-p", "publish_rate_hz:=200.0")
+    driven = _from_rest(probe, 600.0, 40)
+    steady = driven[10:40]
+    assert all(c.actuator == 1 and np.isfinite(c.integral_torque) for c in steady)  # the clutch
+    # The plant's count of commands that missed their boundary, from the reset to the window's end.
+    states = probe.states
+    reset = max(i for i, s in enumerate(states) if s.period_index == 0 and (i == 0 or states[i - 1].period_index > 0))
+    after = [s for s in states[reset:] if s.period_index <= steady[-1].period_index]
+    late = after[-1].late_commands - after[0].late_commands
+    mean = sum(c.integral_torque for c in steady) / sum(c.period for c in steady)
+    if late:
+        # A machine too slow to answer within the period: a command runs a period late, and
+        # the rule (no on-time above the reference) coasts down from the overshoot through the
+        # damper. That measures the machine; the strategy is measured in lockstep (test above).
+        pytest.skip(f"{late} commands missed their boundary on this machine (mean {mean:.1f} N*m)")
+    # Every command on its boundary: the real-time loop is the lockstep one.
+    assert abs(mean - 600.0) <= 0.02 * 600.0, (mean, [(c.period_index, round(c.on_time * 1e6),
+                                                       round(c.mean_torque)) for c in driven[:40]])
+
+
 def test_watchdog_fires_when_the_controller_dies(nodes: Nodes, probe: Probe) -> None:
     nodes.start("controller")
     _wait_subscribers(probe)
