@@ -179,3 +179,39 @@ def test_lockstep_inactive_holds_simulated_time(nodes: Nodes, probe: Probe,
     assert probe.spin_until(lambda: len(probe.cycles) >= held + 10, 30.0), "active again: lockstep resumes"
     indices = sorted(c.period_index for c in probe.cycles)
     assert indices == list(range(len(indices))), "no period lost or repeated across deactivation"
+
+
+DESTROY_SCRIPT = """
+import sys, time
+import rclpy
+from rclpy.node import Node
+from cvt_sim.nodes.plant import PlantNode
+
+rclpy.init(args=["--ros-args", "-r", "__node:=plant_destroyed", "-p", "publish_rate_hz:=100.0"])
+watcher = Node("destroy_watcher", use_global_arguments=False)
+plant = PlantNode()
+listed_before = "plant_destroyed" in watcher.get_node_names()
+plant.stop()
+plant.destroy_node()
+end = time.monotonic() + 2.0
+while "plant_destroyed" in watcher.get_node_names() and time.monotonic() < end:
+    time.sleep(0.05)
+listed_after = "plant_destroyed" in watcher.get_node_names()
+print(f"listed before {listed_before}, after {listed_after}")
+watcher.destroy_node()
+rclpy.try_shutdown()
+sys.exit(0 if listed_before and not listed_after else 1)
+"""
+
+
+def test_a_destroyed_plant_leaves_the_graph_at_once() -> None:
+    """destroy_node lets go of the rcl node then, before rclpy shuts down, not at interpreter exit.
+
+    rclpy's LifecycleNode leaves its state machine, which holds the rcl node, to the
+    collector. The node's name stays in the graph for as long as its rcl node lives.
+    """
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", DESTROY_SCRIPT], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr[-3000:]

@@ -232,6 +232,7 @@ def run_node(make: Callable[[], CvtNode], name: str, args: list[str] | None = No
     signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
     node: CvtNode | None = None
+    executor: SingleThreadedExecutor | None = None
     try:
         node = make()
         # Everything built so far lives as long as the node: out of the collector's sight,
@@ -253,6 +254,9 @@ def run_node(make: Callable[[], CvtNode], name: str, args: list[str] | None = No
         print(f"{name}: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     finally:
+        if executor is not None:
+            executor.shutdown()  # it holds the node: let go of it, so the collection below frees it
+            executor = None
         if node is not None:
             node.stop()  # background threads first, before their publishers go
             node.destroy_node()

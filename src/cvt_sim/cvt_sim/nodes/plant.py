@@ -636,6 +636,13 @@ class PlantNode(CvtNode, LifecycleNode):
                                       f"{limit:g} s")
         self.clock.summary()
 
+    def destroy_node(self) -> None:
+        super().destroy_node()
+        # rclpy's LifecycleNode leaves its state machine, which holds the rcl node, to the
+        # collector: node and DDS participant outlived rclpy's shutdown and went during the
+        # interpreter's exit, where a crash has no Python frame. Destroyed here, they go now.
+        self._state_machine.destroy_when_not_in_use()
+
 
 def main(args: list[str] | None = None) -> None:
     run_node(PlantNode, "plant", args)
