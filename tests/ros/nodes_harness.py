@@ -98,6 +98,12 @@ class Nodes:
         return p
 
     def kill(self, name: str) -> None:
+        # A participant killed while it shares Fast DDS's shared-memory ports can leave them
+        # so that a survivor crashes deleting its own participant at exit (SIGSEGV, about one
+        # exit in 130 here: docs/reliability.md). A test that kills a node runs over UDP, so
+        # the survivors' exit codes judge our code.
+        assert os.environ.get("FASTDDS_BUILTIN_TRANSPORTS") == "UDPv4", \
+            "a test that kills a node starts its nodes over_udp(monkeypatch)"
         p = self.procs.pop(name)
         os.killpg(p.pid, signal.SIGKILL)
         p.wait(timeout=5)

@@ -10,13 +10,14 @@ import pytest
 rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
-from nodes_harness import Nodes, Probe  # noqa: E402
+from nodes_harness import Nodes, Probe, over_udp  # noqa: E402
 
 NAMES = ("cvt_sim: plant", "cvt_sim: controller", "cvt_sim: recorder")
 
 
 def test_every_node_reports_its_health_and_the_plant_warns_when_the_watchdog_fires(
-        nodes: Nodes, probe: Probe, tmp_path: Path) -> None:
+        nodes: Nodes, probe: Probe, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    over_udp(monkeypatch)  # it kills a node: see Nodes.kill
     seen: list[tuple[float, Any]] = []
     probe.node.create_subscription(DiagnosticArray, "/diagnostics",
                                    lambda m: seen.extend((m.header.stamp.sec, s) for s in m.status), 50)

@@ -148,7 +148,9 @@ def test_bad_parameter_files_fail_clearly(tmp_path: Path) -> None:
         assert r.returncode == 2 and expected in r.stderr, (body, r.returncode, r.stderr[-500:])
 
 
-def test_controller_killed_and_restarted_resumes_tracking(nodes: Nodes, probe: Probe) -> None:
+def test_controller_killed_and_restarted_resumes_tracking(nodes: Nodes, probe: Probe,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    over_udp(monkeypatch)  # it kills a node: see Nodes.kill
     nodes.start("controller")
     nodes.start("plant", "-p", "publish_rate_hz:=100.0")
     assert _driven(probe, 600.0, 10)

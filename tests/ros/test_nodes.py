@@ -18,7 +18,7 @@ import pytest
 
 pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
-from nodes_harness import Nodes, Probe, exe, start_lockstep_loop
+from nodes_harness import Nodes, Probe, exe, over_udp, start_lockstep_loop
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
@@ -154,7 +154,9 @@ def test_optimal_strategy_in_real_time_holds_the_setpoint_when_its_commands_are_
                                                        round(c.mean_torque)) for c in driven[:40]])
 
 
-def test_watchdog_fires_when_the_controller_dies(nodes: Nodes, probe: Probe) -> None:
+def test_watchdog_fires_when_the_controller_dies(nodes: Nodes, probe: Probe,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    over_udp(monkeypatch)  # it kills a node: see Nodes.kill
     nodes.start("controller")
     _wait_subscribers(probe)
     probe.publish_setpoint(600.0, 0.3)

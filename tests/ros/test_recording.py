@@ -289,7 +289,9 @@ def test_resimulating_the_realtime_recording(run60: dict[str, Any]) -> None:
     assert c["identical"], c["max_abs_deviation"]
 
 
-def test_hard_kill_leaves_a_readable_bag(nodes: Nodes, probe: Probe, tmp_path: Path) -> None:
+def test_hard_kill_leaves_a_readable_bag(nodes: Nodes, probe: Probe, tmp_path: Path,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    over_udp(monkeypatch)  # it kills a node: see Nodes.kill
     nodes.start("recorder", "-p", f"bag_directory:={tmp_path}", "-p", "name:=killed")
     nodes.start("plant", "-p", "realtime_min_subscribers:=2")  # the recorder and this probe
     assert probe.spin_until(lambda: len(probe.states) >= 3000, 30.0)
