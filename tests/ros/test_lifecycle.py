@@ -12,7 +12,7 @@ from lifecycle_msgs.msg import State, Transition  # noqa: E402
 from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
 from nodes_harness import Nodes, Probe, over_udp, start_lockstep_loop  # noqa: E402
 
-from cvt_sim.wire.convert import Wire  # noqa: E402
+from cvt_sim.wire.convert import Wire, stamp_ns  # noqa: E402
 from cvt_sim_interfaces.msg import PwmCommand  # noqa: E402
 
 
@@ -123,7 +123,7 @@ def _trip_after_activation(probe: Probe, trips: int) -> int:
     """Periods from the first active sample to the first sample with ``trips`` watchdog trips."""
     assert probe.spin_until(lambda: bool(probe.states) and probe.states[-1].watchdog_trips >= trips, 30.0), \
         f"no watchdog trip {trips} with no controller"
-    states = sorted(probe.states, key=lambda s: (s.header.stamp.sec, s.header.stamp.nanosec))
+    states = sorted(probe.states, key=stamp_ns)
     active = next(s.period_index for s in states if s.lifecycle_state == State.PRIMARY_STATE_ACTIVE)
     tripped = next(s.period_index for s in states if s.watchdog_trips >= trips)
     return int(tripped - active)
