@@ -30,6 +30,7 @@ one go (:class:`cvt_sim.wire.convert.Wire`); the clocks only publish them:
 from __future__ import annotations
 
 import math
+import operator
 import threading
 import time
 from collections.abc import Callable
@@ -128,9 +129,15 @@ class Counters:
     sim_state: int = 0        # PlantState.SIM_*
     lifecycle_state: int = LIFECYCLE_INACTIVE
     names: tuple[str, ...] = field(default=(), repr=False)
+    _get: Callable[[Counters], tuple[Any, ...]] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # One C call a sample: a generator over the names cost the publishing thread ~2 us a sample.
+        get = operator.attrgetter(*self.names) if self.names else (lambda _c: ())
+        self._get = get if len(self.names) != 1 else (lambda c: (get(c),))
 
     def live(self) -> tuple[Any, ...]:
-        return tuple(getattr(self, n) for n in self.names)
+        return self._get(self)
 
 
 class Streams:

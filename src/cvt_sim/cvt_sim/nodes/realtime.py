@@ -373,7 +373,8 @@ class RealtimeClock:
         first, self.stated_period = p.index != self.stated_period, p.index
         s.send_sample(self._send, p.msgs, i, live, self.reading, first=first)
         self.published_samples += 1
-        self.just_published.set()
+        if not self.just_published.is_set():  # (set() itself takes a lock and notifies: ~1.5 us a sample)
+            self.just_published.set()
         now = time.monotonic()
         lag = now - deadline
         self.lateness.add(woke, lag)
