@@ -118,3 +118,20 @@ def test_plant_state_names_every_mode_with_the_cores_number() -> None:
 
     assert {m.name: int(m) for m in Mode} == {name[len("MODE_"):]: getattr(PlantState, name)
                                               for name in dir(PlantState) if name.startswith("MODE_")}
+
+
+def test_the_plants_live_counters_fill_the_states_live_fields(period: tuple) -> None:
+    """Counters.live() gives the live fields in the wire's order, whatever their number."""
+    from cvt_sim.nodes.plant import Counters
+
+    wire, _run, m = period
+    c = Counters(names=wire.live_fields, watchdog_active=True, watchdog_trips=2, overruns=7, late_commands=1,
+                 refused_commands=3, dropped_commands=4, foreign_commands=5, overloaded=True,
+                 publish_rate=500.0, sim_state=PlantState.SIM_STEPPING, lifecycle_state=3)
+    msg = deserialize_message(wire.finish_state(m.state[2], *c.live()), PlantState)
+    assert [getattr(msg, n) for n in wire.live_fields] == [getattr(c, n) for n in wire.live_fields]
+    assert msg.overruns == 7 and msg.watchdog_active and msg.publish_rate == 500.0
+    c.overruns = 8  # read at each call, not kept from the first
+    assert c.live()[list(wire.live_fields).index("overruns")] == 8
+    assert Counters(names=("overruns",), overruns=9).live() == (9,)
+    assert Counters().live() == ()
