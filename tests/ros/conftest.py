@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -9,7 +10,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
-from nodes_harness import Nodes, Probe  # noqa: E402
+from nodes_harness import Nodes, Probe, middleware_teardown_hang  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -24,9 +25,17 @@ def nodes(tmp_path: Path, ros: None) -> Iterator[Nodes]:
     n = Nodes(tmp_path)
     yield n
     codes = n.close()
+    for k, c in codes.items():
+        hang = middleware_teardown_hang(n.log(k)) if c == 1 else None
+        if hang is not None:
+            # Our part had ended (stop had run); the hang is the middleware's (docs/reliability.md,
+            # "A node that hung at exit"). Said, and counted, but not our code's failure.
+            warnings.warn(f"{k}: the middleware's teardown hung; run_node's deadline ended it. "
+                          f"Main thread:\n{hang[:3000]}", stacklevel=1)
+            codes[k] = 0
     bad = [k for k, c in codes.items() if c != 0]
     if bad:  # pytest.fail prints its text whole, where an assertion's would be cut
-        pytest.fail(f"exit codes {codes}\n" + "\n".join(f"--- {k}.log (end)\n{n.log(k)[-4000:]}" for k in bad))
+        pytest.fail(f"exit codes {codes}\n" + "\n".join(n.report(k) for k in bad))
 
 
 @pytest.fixture

@@ -7,6 +7,7 @@ SIGINT; none may be left behind.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import time
@@ -22,7 +23,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from cvt_sim.nodes.base import take_queued  # noqa: E402
+from cvt_sim.nodes.base import TEARDOWN_HANG_BANNER, take_queued  # noqa: E402
 from cvt_sim.nodes.qos import COMMAND_QOS, STREAM_QOS  # noqa: E402
 from cvt_sim.nodes.ready import ReadyMarker  # noqa: E402
 from cvt_sim.wire.convert import stamp_ns  # noqa: E402
@@ -62,8 +63,60 @@ def group_alive(pgid: int) -> bool:
     return True
 
 
-def stop_groups(procs: dict[str, subprocess.Popen[bytes]], timeout: float = 10.0) -> dict[str, int]:
-    """SIGINT to each process group, wait (SIGKILL after ``timeout``), check none is left; empties procs."""
+def dump_stacks(pid: int, log: Path) -> None:
+    """Every thread's stack of a process that did not exit: the Python stacks at the end
+    of its log (run_node registers faulthandler on SIGUSR1) and, where gdb is had, the
+    native ones in ``stacks_file(log)`` (a hang inside the middleware shows only there)."""
+    try:
+        os.kill(pid, signal.SIGUSR1)
+    except ProcessLookupError:
+        return
+    time.sleep(1.0)
+    if shutil.which("gdb") is None:
+        return
+    with stacks_file(log).open("wb") as out:
+        try:
+            subprocess.run(["gdb", "-p", str(pid), "-batch", "-ex", "thread apply all bt"],
+                           stdout=out, stderr=subprocess.STDOUT, timeout=60)
+        except subprocess.TimeoutExpired:
+            out.write(b"gdb took longer than 60 s\n")
+
+
+def stacks_file(log: Path) -> Path:
+    return log.with_suffix(".stacks")
+
+
+def native_stacks(log: Path, limit: int = 12000) -> str:
+    """The frames of ``dump_stacks``'s native stacks, if any, one line each, cut to ``limit``."""
+    f = stacks_file(log)
+    if not f.exists():
+        return ""
+    lines = [ln[:200] for ln in f.read_text(errors="replace").splitlines() if ln.startswith(("Thread ", "#"))]
+    return "\n".join(lines)[:limit]
+
+
+def middleware_teardown_hang(log: str) -> str | None:
+    """The main thread's stack where run_node's teardown deadline fired inside the middleware
+    (an rclpy frame, or run_node's own teardown calling into C: destroy, shutdown, collect),
+    else None. The deadline is armed only once the node's ``stop`` has run."""
+    if TEARDOWN_HANG_BANNER not in log:
+        return None
+    dump = log.split(TEARDOWN_HANG_BANNER, 1)[1]
+    main = next((b for b in dump.split("\nThread ") if " in run_node" in b), None)
+    if main is None:
+        return None
+    frames = [ln.strip() for ln in main.splitlines() if ln.strip().startswith("File ")]
+    top = frames[0] if frames else ""
+    inside = "/rclpy/" in top or (top.endswith(" in run_node") and "nodes/base.py" in top)
+    return main if inside else None
+
+
+def stop_groups(procs: dict[str, subprocess.Popen[bytes]], timeout: float = 10.0,
+                logs: dict[str, Path] | None = None) -> dict[str, int]:
+    """SIGINT to each process group, wait (SIGKILL after ``timeout``), check none is left; empties procs.
+
+    A process still running at the timeout has its stacks dumped to its log in ``logs``
+    first, so that a hang at exit says where it was."""
     codes = {}
     for p in procs.values():
         if p.poll() is None:
@@ -72,6 +125,8 @@ def stop_groups(procs: dict[str, subprocess.Popen[bytes]], timeout: float = 10.0
         try:
             codes[name] = p.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
+            if logs is not None and name in logs:
+                dump_stacks(p.pid, logs[name])
             os.killpg(p.pid, signal.SIGKILL)
             codes[name] = p.wait()
     for name, p in procs.items():
@@ -110,10 +165,16 @@ class Nodes:
         assert not group_alive(p.pid), f"{name}: a process of its group survived SIGKILL"
 
     def close(self) -> dict[str, int]:
-        return stop_groups(self.procs)
+        return stop_groups(self.procs, logs={k: self.tmp / f"{k}.log" for k in self.procs})
 
     def log(self, name: str) -> str:
         return (self.tmp / f"{name}.log").read_text(errors="replace")
+
+    def report(self, name: str) -> str:
+        """The end of its log, and its native stacks where its stop timed out and gdb took them."""
+        stacks = native_stacks(self.tmp / f"{name}.log")
+        return f"--- {name}.log (end)\n{self.log(name)[-6000:]}" + (f"\n--- {name}: native stacks\n{stacks}"
+                                                                     if stacks else "")
 
 
 class Probe:

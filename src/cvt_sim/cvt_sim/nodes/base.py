@@ -10,6 +10,7 @@ and one validator per row, at start-up and for runtime changes alike.
 
 from __future__ import annotations
 
+import datetime
 import difflib
 import faulthandler
 import gc
@@ -36,6 +37,11 @@ from ..model.refusal import Refusal
 from ..wire.convert import stamp_parts
 
 _BIG = 1e300  # ROS ranges are closed and finite: "unbounded" as a very large bound
+# Once the node's own work is done (``stop`` has run: the bag is closed), the middleware's
+# teardown gets this long [s]; then every thread's stack is printed under the banner
+# TEARDOWN_HANG_BANNER and the process exits 1, so a hang inside it never keeps a node alive.
+TEARDOWN_GRACE_S = 5.0
+TEARDOWN_HANG_BANNER = f"Timeout ({datetime.timedelta(seconds=TEARDOWN_GRACE_S)})!"  # faulthandler's words
 
 
 def ros_time(ns: int) -> Time:
@@ -219,6 +225,8 @@ def run_node(make: Callable[[], CvtNode], name: str, args: list[str] | None = No
     """
     # A crash in the middleware's C code prints every thread's Python stack, not just "-11".
     faulthandler.enable()
+    # ``kill -USR1 <pid>`` prints them too, without stopping it: where a node that will not exit is.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     # Our own SIGINT/SIGTERM handling, so that background threads stop before
     # the ROS context goes (rclpy's handler would shut it down under them).
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -259,6 +267,11 @@ def run_node(make: Callable[[], CvtNode], name: str, args: list[str] | None = No
             executor = None
         if node is not None:
             node.stop()  # background threads first, before their publishers go
+        # faulthandler's watchdog needs no GIL: it fires while the main thread is stuck in C.
+        # It goes with the interpreter; the alarm's default action also ends a hang after that.
+        faulthandler.dump_traceback_later(TEARDOWN_GRACE_S, exit=True)
+        signal.alarm(int(2 * TEARDOWN_GRACE_S))
+        if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
         exit_code = node.exit_code if node is not None else 0
