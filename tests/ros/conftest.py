@@ -29,7 +29,7 @@ def nodes(tmp_path: Path, ros: None) -> Iterator[Nodes]:
         hang = middleware_teardown_hang(n.log(k)) if c == 1 else None
         if hang is not None:
             # Our part had ended (stop had run); the hang is the middleware's (docs/reliability.md,
-            # "A node that hung at exit"). Said, and counted, but not our code's failure.
+            # "Shutdown"). Said in a warning, and not our code's failure.
             warnings.warn(f"{k}: the middleware's teardown hung; run_node's deadline ended it. "
                           f"Main thread:\n{hang[:3000]}", stacklevel=1)
             codes[k] = 0
