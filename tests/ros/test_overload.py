@@ -1,7 +1,8 @@
 """Overload is loud: a plant asked for a rate no machine holds says so, and acts on overload_policy.
 
-100 kHz samples (three messages each) is beyond what the Python publisher can
-hold anywhere; the monitor judges every half second of wall time.
+100 kHz samples, each published on three topics with a reader, is beyond what
+the Python publisher can hold anywhere; the monitor judges every half second of
+wall time.
 """
 
 from __future__ import annotations
@@ -33,14 +34,32 @@ def _wait_log(nodes: Nodes, pattern: str, timeout: float) -> bool:
     return False
 
 
-def test_overload_stop_logs_the_error_within_2_s_and_exits_3(tmp_path: Any) -> None:
+def _read_every_stream(probe: Probe) -> None:
+    """Readers of the sample streams the probe does not read already (it reads /cvt/state), so
+    that every sample is published: a plant whose streams nobody reads only paces itself
+    (11 us of CPU a sample here), and once held 99 865 samples/s for 13 s. Read, 56-65 us."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from cvt_sim.nodes.qos import STREAM_QOS
+
+    probe.node.create_subscription(JointState, "/cvt/joint_states", lambda m: None, STREAM_QOS)
+    probe.node.create_subscription(Float64, "/cvt/spring_torque", lambda m: None, STREAM_QOS)
+
+
+def test_overload_stop_logs_the_error_within_2_s_and_exits_3(tmp_path: Any, probe: Probe) -> None:
+    _read_every_stream(probe)
     nodes = Nodes(tmp_path)
-    p = nodes.start("plant", "-p", RATE, "-p", "overload_policy:=stop")
+    p = nodes.start("plant", "-p", RATE, "-p", "overload_policy:=stop", "-p", "realtime_min_subscribers:=1")
+    # Spun until the plant starts (it waits for this reader to be matched), then left
+    # alone: what it is sent waits in its queue, and costs this process no Python.
+    assert probe.spin_until(lambda: "starting; the state read by" in nodes.log("plant"), 30.0), \
+        nodes.log("plant")[-2000:]
     code = p.wait(timeout=60)
     nodes.procs.clear()
     log = nodes.log("plant")
     assert code == 3, log[-2000:]
-    started = _log_times(log, "publishing thread") or _log_times(log, "plant: realtime clock")
+    started = _log_times(log, "starting; the state read by")
     errors = _log_times(log, "overload: this machine cannot hold 100000 Hz")
     assert started and errors and errors[0] - started[0] <= 2.0, log[-2000:]
     line = next(x for x in log.splitlines() if "overload: this machine" in x)
@@ -48,6 +67,7 @@ def test_overload_stop_logs_the_error_within_2_s_and_exits_3(tmp_path: Any) -> N
 
 
 def test_overload_degrade_settles_at_a_rate_it_holds_on_the_same_grid(nodes: Nodes, probe: Probe) -> None:
+    _read_every_stream(probe)
     nodes.start("plant", "-p", RATE, "-p", "overload_policy:=degrade")
     assert _wait_log(nodes, "overload_policy degrade: publishing every", 30.0), nodes.log("plant")[-2000:]
     assert _wait_log(nodes, "overload over: holding", 60.0), nodes.log("plant")[-3000:]
@@ -81,6 +101,7 @@ def test_overload_degrade_settles_at_a_rate_it_holds_on_the_same_grid(nodes: Nod
 
 
 def test_overload_warn_flags_it_and_runs_on(nodes: Nodes, probe: Probe) -> None:
+    _read_every_stream(probe)
     nodes.start("plant", "-p", RATE)
     assert _wait_log(nodes, "overload: this machine cannot hold", 30.0), nodes.log("plant")[-2000:]
     got: list[Any] = []
