@@ -51,11 +51,15 @@ def test_overload_stop_logs_the_error_within_2_s_and_exits_3(tmp_path: Any, prob
     _read_every_stream(probe)
     nodes = Nodes(tmp_path)
     p = nodes.start("plant", "-p", RATE, "-p", "overload_policy:=stop", "-p", "realtime_min_subscribers:=1")
-    # Spun until the plant starts (it waits for this reader to be matched), then left
-    # alone: what it is sent waits in its queue, and costs this process no Python.
-    assert probe.spin_until(lambda: "starting; the state read by" in nodes.log("plant"), 30.0), \
-        nodes.log("plant")[-2000:]
-    code = p.wait(timeout=60)
+    try:
+        # Spun until the plant starts (it waits for this reader to be matched), then left
+        # alone: what it is sent waits in its queue, and costs this process no Python.
+        assert probe.spin_until(lambda: "starting; the state read by" in nodes.log("plant"), 30.0), \
+            nodes.log("plant")[-2000:]
+        code = p.wait(timeout=60)
+    finally:
+        if p.poll() is None:
+            nodes.close()  # a plant that did not stop itself goes (SIGINT, then SIGKILL)
     nodes.procs.clear()
     log = nodes.log("plant")
     assert code == 3, log[-2000:]
