@@ -11,6 +11,7 @@ import shutil
 import signal
 import subprocess
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -115,8 +116,10 @@ def stop_groups(procs: dict[str, subprocess.Popen[bytes]], timeout: float = 10.0
                 logs: dict[str, Path] | None = None) -> dict[str, int]:
     """SIGINT to each process group, wait (SIGKILL after ``timeout``), check none is left; empties procs.
 
-    A process still running at the timeout has its stacks dumped to its log in ``logs``
-    first, so that a hang at exit says where it was."""
+    With ``logs``: a process still running at the timeout has its stacks dumped to its log
+    first, so that a hang at exit says where it was; and an exit 1 by run_node's teardown
+    deadline inside the middleware (:func:`middleware_teardown_hang`) counts as 0, with a
+    warning: our part had ended (docs/reliability.md, "Shutdown")."""
     codes = {}
     for p in procs.values():
         if p.poll() is None:
@@ -131,6 +134,12 @@ def stop_groups(procs: dict[str, subprocess.Popen[bytes]], timeout: float = 10.0
             codes[name] = p.wait()
     for name, p in procs.items():
         assert not group_alive(p.pid), f"{name}: a process of its group is still running"
+        hang = middleware_teardown_hang(logs[name].read_text(errors="replace")) \
+            if logs is not None and name in logs and codes[name] == 1 else None
+        if hang is not None:
+            warnings.warn(f"{name}: the middleware's teardown hung; run_node's deadline ended it. "
+                          f"Main thread:\n{hang[:3000]}", stacklevel=2)
+            codes[name] = 0
     procs.clear()
     return codes
 

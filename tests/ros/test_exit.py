@@ -7,12 +7,14 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
+from pathlib import Path
 
 import pytest
 
 pytest.importorskip("rclpy", reason="ROS 2 (rclpy) is installed by launch_scripts/setup")
 
-from nodes_harness import Nodes, Probe, middleware_teardown_hang
+from nodes_harness import Nodes, Probe, middleware_teardown_hang, stop_groups
 
 from cvt_sim.nodes.base import TEARDOWN_GRACE_S, TEARDOWN_HANG_BANNER
 
@@ -57,20 +59,32 @@ run_node(Hangs, "hangs")
 
 @pytest.mark.parametrize("where, tolerated", [("/opt/ros/lib/python3/site-packages/rclpy/node.py", True),
                                               ("/work/cvt_sim/nodes/plant.py", False)])
-def test_a_hang_in_the_teardown_ends_in_its_stacks_and_exit_1(where: str, tolerated: bool) -> None:
+def test_a_hang_in_the_teardown_ends_in_its_stacks_and_exit_1(where: str, tolerated: bool, tmp_path: Path) -> None:
     """Once the node's stop has run, the teardown has TEARDOWN_GRACE_S; then every thread's
-    stack and exit 1, not a process left for SIGKILL. The test harness lets such an exit
-    pass only where the stack's top frame is rclpy's, never where it is ours."""
+    stack and exit 1, not a process left for SIGKILL. The harness's stop counts such an exit
+    as 0, with a warning, only where the stack's top frame is rclpy's, never where it is ours."""
+    log = tmp_path / "hangs.log"
     start = time.monotonic()
-    out = subprocess.run([sys.executable, "-c", HANGS, where], capture_output=True, text=True,
-                         timeout=TEARDOWN_GRACE_S + 30)
+    with log.open("wb") as out:
+        p = subprocess.Popen([sys.executable, "-c", HANGS, where], stdout=out, stderr=subprocess.STDOUT,
+                             start_new_session=True)
+    end = time.monotonic() + 60.0  # the stop's SIGINT once run_node is in its teardown, not before
+    while "stopped" not in log.read_text(errors="replace") and p.poll() is None and time.monotonic() < end:
+        time.sleep(0.05)
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        codes = stop_groups({"hangs": p}, timeout=TEARDOWN_GRACE_S + 30, logs={"hangs": log})
     took = time.monotonic() - start
-    assert out.returncode == 1, (out.returncode, out.stdout, out.stderr[-3000:])
-    assert out.stdout.startswith("stopped")
+    text = log.read_text(errors="replace")
+    assert p.returncode == 1, (p.returncode, text[-3000:])
+    assert text.startswith("stopped")
     assert took >= TEARDOWN_GRACE_S, took  # the deadline is a grace, not a cut-off
-    assert TEARDOWN_HANG_BANNER in out.stderr, out.stderr[-3000:]
-    assert "in destroy_node" in out.stderr and "in forever" in out.stderr, out.stderr[-3000:]
-    hang = middleware_teardown_hang(out.stderr)
-    assert (hang is not None) == tolerated, out.stderr[-3000:]
+    assert TEARDOWN_HANG_BANNER in text, text[-3000:]
+    assert "in destroy_node" in text and "in forever" in text, text[-3000:]
+    hang = middleware_teardown_hang(text)
+    assert (hang is not None) == tolerated, text[-3000:]
+    assert codes == {"hangs": 0 if tolerated else 1}
+    warned = [str(w.message) for w in said if "teardown hung" in str(w.message)]
+    assert len(warned) == (1 if tolerated else 0), warned
     if tolerated:
-        assert "in run_node" in hang
+        assert hang is not None and "in run_node" in hang and "in run_node" in warned[0]

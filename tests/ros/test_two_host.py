@@ -69,7 +69,7 @@ class TwoHosts:
         return False
 
     def close(self) -> dict[str, int]:
-        return stop_groups(self.procs, timeout=15.0)
+        return stop_groups(self.procs, timeout=15.0, logs={k: self.tmp / f"{k}.log" for k in self.procs})
 
 
 @pytest.fixture
