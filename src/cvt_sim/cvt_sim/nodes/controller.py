@@ -436,7 +436,7 @@ class ControllerNode(CvtNode):
             if self.ctrl.fit_horizon():  # the answers to come are a shorter horizon's: a fresh guard
                 self.recent_answers.clear()
                 self.ctrl.period_floor = 0.0
-                self.get_logger().warn(
+                self.get_logger().warning(
                     f"predictive: horizon {self.ctrl.horizon + 1}'s solves held the period above the adaptive "
                     f"rule's in most of the last {FIT_WINDOW} decisions (guard {floor * 1e3:.1f} ms): horizon "
                     f"{self.ctrl.horizon} from now on (fit_horizon; a faster machine, or fit_horizon false, "
