@@ -26,18 +26,23 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from cvt_sim.demo import DEMO_LOAD, MACHINES, PHASES
 from cvt_sim.model import Parameters, Plant, PwmCommand, batch, control, predictive
 from cvt_sim.model.closedloop import run_closed_loop
 from cvt_sim.model.modes import N_STATE, TIN, TOUT
 from cvt_sim.model.strategy import ControllerSettings, PeriodMode, Strategy
 
-PHASES = (("launch", 0.0, 0.40, 600.0), ("hold", 0.40, 0.65, 100.0), ("braking", 0.65, 1.0, -400.0))
 SAMPLED = 200  # candidates predicted one at a time for the baseline
+
+
+def key(phase: str) -> str:
+    """A phase's name as a JSON key: its last word (launch, hold, braking)."""
+    return phase.split()[-1]
 
 
 def captured_run(strategy: str, duration: float) -> tuple[Parameters, list[tuple[Any, ...]], list[float]]:
     """The closed loop's batch calls (start, actuator, on-times, period, reference) and its solve times [s]."""
-    params = Parameters().replace(damping_rate=0.9162, load_torque=100.0)
+    params = Parameters().replace(**MACHINES["light-damping"].overrides, load_torque=DEMO_LOAD)
     calls: list[tuple[Any, ...]] = []
     real = batch.predict_periods
 
@@ -107,13 +112,13 @@ def main() -> int:
                                "call_s": replay(tables, calls) / len(calls)}
         for name, _, _, ref in PHASES:
             part = [c for c in calls if c[4] == ref]
-            row[f"call_s_{name}"] = replay(tables, part) / len(part) if part else None
+            row[f"call_s_{key(name)}"] = replay(tables, part) / len(part) if part else None
         row["candidate_s_batched"] = row["call_s"] / float(sizes.mean())
         row["candidate_s_one_at_a_time"] = one_at_a_time(params, calls, rng)
         row["speedup"] = row["candidate_s_one_at_a_time"] / row["candidate_s_batched"]
         rows.append(row)
-        phases = ", ".join(f"{name} {row[f'call_s_{name}'] * 1e6:.0f}" for name, *_ in PHASES
-                           if row[f"call_s_{name}"] is not None)
+        phases = ", ".join(f"{key(name)} {row[f'call_s_{key(name)}'] * 1e6:.0f}" for name, *_ in PHASES
+                           if row[f"call_s_{key(name)}"] is not None)
         print(f"{strategy}: {row['decisions']} decisions, solve p50 {row['solve_p50_s'] * 1e3:.2f} ms, p99 "
               f"{row['solve_p99_s'] * 1e3:.2f} ms; {row['calls']} batch calls of {row['candidates_per_call']:.0f} "
               f"candidates on average, {row['call_s'] * 1e6:.0f} us a call ({phases}); a candidate "
