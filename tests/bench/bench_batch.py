@@ -26,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from cvt_sim.demo import DEMO_LOAD, MACHINES, PHASES
+from cvt_sim.demo import DEMO_LOAD, MACHINES, PHASES, phase_setpoint
 from cvt_sim.model import Parameters, Plant, PwmCommand, batch, control, predictive
 from cvt_sim.model.closedloop import run_closed_loop
 from cvt_sim.model.modes import N_STATE, TIN, TOUT
@@ -50,12 +50,9 @@ def captured_run(strategy: str, duration: float) -> tuple[Parameters, list[tuple
         calls.append((np.array(start), actuator, np.array(on_times), period, reference))
         return real(tables, start, actuator, on_times, period, reference)
 
-    def reference(t: float) -> float:
-        return next(r for _, a, b, r in PHASES if a * duration <= t < b * duration or b == 1.0)
-
     control.predict_periods = predictive.predict_periods = keep  # type: ignore[assignment]
     try:
-        run = run_closed_loop(params, reference, duration, settings=ControllerSettings(
+        run = run_closed_loop(params, lambda t: phase_setpoint(t, duration), duration, settings=ControllerSettings(
             strategy=Strategy(strategy), period_mode=PeriodMode.ADAPTIVE))
     finally:
         control.predict_periods = predictive.predict_periods = real  # type: ignore[assignment]

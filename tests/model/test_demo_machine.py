@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cvt_sim.demo import DEMO_LOAD, MACHINES, PHASES, ripple_floor, shortest_period, tracking_bound
+from cvt_sim.demo import DEMO_LOAD, MACHINES, PHASES, phase_setpoint, ripple_floor, shortest_period, tracking_bound
 from cvt_sim.model import ControllerSettings, Parameters, PeriodMode, Strategy
 from cvt_sim.model.closedloop import LoopResult, run_closed_loop
 
@@ -20,12 +20,9 @@ DURATION = 12.0  # the demo's default
 
 
 def _run(machine: str) -> LoopResult:
-    def reference(t: float) -> float:
-        return next((v for _, a, b, v in PHASES if a * DURATION <= t < b * DURATION), PHASES[-1][3])
-
     params = Parameters().replace(load_torque=DEMO_LOAD, **MACHINES[machine].overrides)
     settings = ControllerSettings(strategy=Strategy.OPTIMAL, period_mode=PeriodMode.ADAPTIVE)
-    return run_closed_loop(params, reference, DURATION, settings=settings)
+    return run_closed_loop(params, lambda t: phase_setpoint(t, DURATION), DURATION, settings=settings)
 
 
 def _phase_errors(r: LoopResult) -> dict[str, tuple[float, float]]:

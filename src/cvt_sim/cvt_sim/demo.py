@@ -33,6 +33,12 @@ from .procs import STOP_BOUND, node_command, start, stop
 PHASES = (("launch", 0.0, 0.40, 600.0), ("hold", 0.40, 0.65, 100.0), ("regenerative braking", 0.65, 1.0, -400.0))
 DEMO_LOAD = 100.0
 SCENARIOS = ("steps", "drive-cycle")
+
+
+def phase_setpoint(t: float, duration: float) -> float:
+    """The steps scenario's setpoint [N*m] at t [s] of a run of ``duration`` [s]: each phase's from
+    its start on (the setpoint node's steps profile), the last one's past the end."""
+    return next((v for _, a, b, v in PHASES if a * duration <= t < b * duration), PHASES[-1][3])
 # The drive cycle: a speed trace and the machine that follows it, files of the package's share directory.
 DRIVE_TRACE = "scenarios/urban_short.csv"
 DRIVE_CONFIG = "config/drive_cycle.yaml"
